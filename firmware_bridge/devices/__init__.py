@@ -1,0 +1,1 @@
+"""Device drivers: messages -> timestamped samples in SI units."""

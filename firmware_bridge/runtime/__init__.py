@@ -1,0 +1,1 @@
+"""Runtime: the clock, the fixed-rate scheduler, the bridge and its sinks."""

@@ -1,0 +1,316 @@
+"""One clock abstraction for the whole bridge.
+
+Two implementations share one interface:
+
+* :class:`RealClock` -- ``time.monotonic`` for the robot. Timed callbacks
+  (``call_at``/``call_every``) run on one named background thread, which is how
+  emulators produce SIPs, compass updates and gyro samples in real time.
+* :class:`SimClock` -- simulated time for lockstep tests and ``simulate``. It is
+  a discrete-event scheduler: time only moves inside :meth:`SimClock.sleep`,
+  :meth:`SimClock.advance` and :meth:`SimClock.run_until`, which fire every due
+  callback in time order (ties in scheduling order). Nothing ever waits on the
+  wall clock, so runs are deterministic and much faster than real time.
+
+Code that must wait for data (an emulated port's ``read`` with a timeout, a
+handshake) calls :meth:`Clock.wait_for` with a predicate; on the simulated clock
+this advances time event by event until the predicate holds or the timeout ends,
+on the real clock it waits on a condition that the producer notifies.
+
+Timestamps are float seconds (``now``) or integer nanoseconds (``now_ns``, used
+by captures so that no precision is lost).
+"""
+
+from __future__ import annotations
+
+import heapq
+import itertools
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Protocol, runtime_checkable
+
+__all__ = ["Clock", "RealClock", "SimClock", "TimerHandle"]
+
+
+@dataclass(order=True)
+class _Timer:
+    due_ns: int
+    seq: int
+    fn: Callable[[], None] = field(compare=False)
+    period_ns: int = field(compare=False, default=0)
+    cancelled: bool = field(compare=False, default=False)
+
+
+class TimerHandle:
+    """Returned by ``call_at``/``call_every``; ``cancel()`` stops further calls."""
+
+    def __init__(self, timer: _Timer) -> None:
+        self._timer = timer
+
+    def cancel(self) -> None:
+        self._timer.cancelled = True
+
+    @property
+    def cancelled(self) -> bool:
+        return self._timer.cancelled
+
+
+@runtime_checkable
+class Clock(Protocol):
+    """What every part of the bridge knows about time."""
+
+    simulated: bool
+
+    def now(self) -> float:
+        """Monotonic time in seconds."""
+
+    def now_ns(self) -> int:
+        """Monotonic time in integer nanoseconds."""
+
+    def sleep(self, seconds: float) -> None:
+        """Let ``seconds`` pass (on the simulated clock: run the events in between)."""
+
+    def sleep_until(self, t_s: float) -> None:
+        """Let time pass until ``t_s``; return at once if it has passed."""
+
+    def call_at(self, t_s: float, fn: Callable[[], None]) -> TimerHandle: ...
+
+    def call_every(self, period_s: float, fn: Callable[[], None], *, first_s: float | None = None) -> TimerHandle: ...
+
+    def wait_for(self, predicate: Callable[[], bool], timeout_s: float | None,
+                 condition: threading.Condition | None = None) -> bool:
+        """Wait until ``predicate()`` is true or the timeout ends; return the predicate's value.
+
+        On the real clock ``condition`` (held by the producer when it changes the
+        state the predicate reads, and notified) is what the wait blocks on.
+        """
+
+    def close(self) -> None: ...
+
+
+def _s_to_ns(seconds: float) -> int:
+    return int(round(seconds * 1e9))
+
+
+class SimClock:
+    """Simulated monotonic clock and discrete-event scheduler (single-threaded).
+
+    >>> c = SimClock(); fired = []
+    >>> _ = c.call_every(0.1, lambda: fired.append(round(c.now(), 3)))
+    >>> c.sleep(0.35); fired
+    [0.1, 0.2, 0.3]
+    """
+
+    simulated = True
+
+    def __init__(self, start_s: float = 0.0) -> None:
+        self._now_ns = _s_to_ns(start_s)
+        self._heap: list[_Timer] = []
+        self._seq = itertools.count()
+        self._running_callback = False
+
+    # -- time ---------------------------------------------------------------
+    def now(self) -> float:
+        return self._now_ns / 1e9
+
+    def now_ns(self) -> int:
+        return self._now_ns
+
+    # -- scheduling ---------------------------------------------------------
+    def call_at(self, t_s: float, fn: Callable[[], None]) -> TimerHandle:
+        timer = _Timer(max(_s_to_ns(t_s), self._now_ns), next(self._seq), fn)
+        heapq.heappush(self._heap, timer)
+        return TimerHandle(timer)
+
+    def call_every(self, period_s: float, fn: Callable[[], None], *, first_s: float | None = None) -> TimerHandle:
+        if period_s <= 0:
+            raise ValueError(f"period_s must be > 0, got {period_s!r}")
+        period_ns = _s_to_ns(period_s)
+        first_ns = self._now_ns + period_ns if first_s is None else max(_s_to_ns(first_s), self._now_ns)
+        timer = _Timer(first_ns, next(self._seq), fn, period_ns)
+        heapq.heappush(self._heap, timer)
+        return TimerHandle(timer)
+
+    def next_event_s(self) -> float | None:
+        """Time of the next pending event, or None."""
+        while self._heap and self._heap[0].cancelled:
+            heapq.heappop(self._heap)
+        return self._heap[0].due_ns / 1e9 if self._heap else None
+
+    def _run_due(self, limit_ns: int) -> bool:
+        """Fire the earliest event due at or before ``limit_ns``. Returns False if none."""
+        while self._heap and self._heap[0].cancelled:
+            heapq.heappop(self._heap)
+        if not self._heap or self._heap[0].due_ns > limit_ns:
+            return False
+        timer = heapq.heappop(self._heap)
+        self._now_ns = max(self._now_ns, timer.due_ns)
+        if timer.period_ns:
+            # Absolute schedule: the next call is one period after this one was due.
+            timer.due_ns += timer.period_ns
+            timer.seq = next(self._seq)
+            heapq.heappush(self._heap, timer)
+        timer.fn()
+        return True
+
+    # -- letting time pass --------------------------------------------------
+    def advance_ns(self, dt_ns: int) -> None:
+        if dt_ns < 0:
+            raise ValueError("time cannot go backwards")
+        target = self._now_ns + dt_ns
+        while self._run_due(target):
+            pass
+        self._now_ns = target
+
+    def advance(self, seconds: float) -> None:
+        self.advance_ns(_s_to_ns(seconds))
+
+    def sleep(self, seconds: float) -> None:
+        if seconds > 0:
+            self.advance(seconds)
+
+    def sleep_until(self, t_s: float) -> None:
+        target = _s_to_ns(t_s)
+        if target > self._now_ns:
+            self.advance_ns(target - self._now_ns)
+
+    def run_until(self, predicate: Callable[[], bool], timeout_s: float | None) -> bool:
+        """Fire events in order until ``predicate()`` holds or ``timeout_s`` has passed.
+
+        With ``timeout_s=None`` it runs until the predicate holds or no event is left.
+        """
+        if predicate():
+            return True
+        deadline = None if timeout_s is None else self._now_ns + _s_to_ns(timeout_s)
+        while True:
+            limit = deadline if deadline is not None else (1 << 62)
+            if not self._run_due(limit):
+                if deadline is not None:
+                    self._now_ns = max(self._now_ns, deadline)
+                return predicate()
+            if predicate():
+                return True
+
+    def wait_for(self, predicate: Callable[[], bool], timeout_s: float | None,
+                 condition: threading.Condition | None = None) -> bool:
+        return self.run_until(predicate, timeout_s)
+
+    def close(self) -> None:
+        self._heap.clear()
+
+
+class RealClock:
+    """The monotonic wall clock, with timed callbacks on one background thread.
+
+    Callbacks run on a thread named ``clock-events``; they must be short. A
+    callback that raises is logged and kept (the last exception is in
+    ``last_exception``); periodic callbacks that fall behind skip missed calls
+    rather than bursting.
+    """
+
+    simulated = False
+
+    def __init__(self) -> None:
+        self._heap: list[_Timer] = []
+        self._seq = itertools.count()
+        self._cond = threading.Condition()
+        self._thread: threading.Thread | None = None
+        self._stop = False
+        self.last_exception: BaseException | None = None
+
+    def now(self) -> float:
+        return time.monotonic()
+
+    def now_ns(self) -> int:
+        return time.monotonic_ns()
+
+    def sleep(self, seconds: float) -> None:
+        if seconds > 0:
+            time.sleep(seconds)
+
+    def sleep_until(self, t_s: float) -> None:
+        remaining = t_s - time.monotonic()
+        if remaining > 0:
+            time.sleep(remaining)
+
+    def wait_for(self, predicate: Callable[[], bool], timeout_s: float | None,
+                 condition: threading.Condition | None = None) -> bool:
+        if condition is None:
+            # Poll: only for code with no producer-side condition (rare, coarse).
+            deadline = None if timeout_s is None else time.monotonic() + timeout_s
+            while not predicate():
+                if deadline is not None and time.monotonic() >= deadline:
+                    return False
+                time.sleep(0.001)
+            return True
+        with condition:
+            return condition.wait_for(predicate, timeout_s)
+
+    # -- timers ---------------------------------------------------------------
+    def _ensure_thread(self) -> None:
+        if self._thread is None or not self._thread.is_alive():
+            self._stop = False
+            self._thread = threading.Thread(target=self._run, name="clock-events", daemon=True)
+            self._thread.start()
+
+    def call_at(self, t_s: float, fn: Callable[[], None]) -> TimerHandle:
+        timer = _Timer(_s_to_ns(t_s), next(self._seq), fn)
+        with self._cond:
+            heapq.heappush(self._heap, timer)
+            self._ensure_thread()
+            self._cond.notify()
+        return TimerHandle(timer)
+
+    def call_every(self, period_s: float, fn: Callable[[], None], *, first_s: float | None = None) -> TimerHandle:
+        if period_s <= 0:
+            raise ValueError(f"period_s must be > 0, got {period_s!r}")
+        first = time.monotonic() + period_s if first_s is None else first_s
+        timer = _Timer(_s_to_ns(first), next(self._seq), fn, _s_to_ns(period_s))
+        with self._cond:
+            heapq.heappush(self._heap, timer)
+            self._ensure_thread()
+            self._cond.notify()
+        return TimerHandle(timer)
+
+    def _run(self) -> None:
+        import logging
+
+        log = logging.getLogger(__name__)
+        while True:
+            with self._cond:
+                while not self._stop:
+                    while self._heap and self._heap[0].cancelled:
+                        heapq.heappop(self._heap)
+                    if self._heap:
+                        wait_s = (self._heap[0].due_ns - time.monotonic_ns()) / 1e9
+                        if wait_s <= 0:
+                            break
+                        self._cond.wait(wait_s)
+                    else:
+                        self._cond.wait()
+                if self._stop:
+                    return
+                timer = heapq.heappop(self._heap)
+                if timer.period_ns:
+                    now_ns = time.monotonic_ns()
+                    timer.due_ns += timer.period_ns
+                    if timer.due_ns <= now_ns:  # fell behind: skip, never burst
+                        missed = (now_ns - timer.due_ns) // timer.period_ns + 1
+                        timer.due_ns += missed * timer.period_ns
+                    timer.seq = next(self._seq)
+                    heapq.heappush(self._heap, timer)
+            try:
+                timer.fn()
+            except Exception as exc:  # a callback must not kill the event thread
+                self.last_exception = exc
+                log.exception("clock callback %r failed", timer.fn)
+
+    def close(self) -> None:
+        with self._cond:
+            self._stop = True
+            self._heap.clear()
+            self._cond.notify_all()
+        if self._thread is not None and self._thread is not threading.current_thread():
+            self._thread.join(timeout=2.0)
+        self._thread = None
