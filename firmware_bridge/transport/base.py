@@ -79,7 +79,7 @@ class ByteStream(ABC):
             self._write_internal(data)
         return len(data)
 
-    def flush(self) -> None:
+    def flush(self) -> None:  # noqa: B027 - optional hook
         """Wait until written data is sent (no-op for most backends)."""
 
     @property
@@ -120,5 +120,5 @@ class ByteStream(ABC):
     def _in_waiting_internal(self) -> int:
         """Bytes readable without blocking."""
 
-    def _close_internal(self) -> None:
+    def _close_internal(self) -> None:  # noqa: B027 - optional hook
         """Release the backend's resources (called once)."""

@@ -1,0 +1,296 @@
+"""Where estimates go: JSON lines, CSV, UDP datagrams, CAN pose frames.
+
+A tick hands each estimate (a plain dict, the JSON-lines schema of the README)
+to :class:`SinkSet.emit`, which never blocks: in real time each sink has a
+bounded queue drained by its own thread (named ``sink-<name>``), where the
+formatting and the I/O happen; a full queue drops the record and counts it. A
+sink whose write fails counts the error, logs it once per minute and keeps
+going. In lockstep simulation (``threaded=False``) records are written inline,
+so output is deterministic.
+
+JSON-lines schema (one object per tick)::
+
+    t (s), tick, x_m, y_m, theta_rad, cov (3x3 nested lists: x, y, theta),
+    valid (bool), calib {eps_r, eps_l, b_m, eps_g, bias_g_rad_s},
+    updates {"A": ..., "B": ...}  each "applied" | "rejected" | "skipped" | "off",
+    mode, compass_state, link, ...
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import logging
+import math
+import queue
+import socket
+import sys
+import threading
+import time
+from abc import ABC, abstractmethod
+from collections.abc import Mapping
+from typing import Any, TextIO
+
+log = logging.getLogger(__name__)
+
+__all__ = ["Sink", "JsonLinesSink", "CsvSink", "UdpSink", "CanPoseSink", "SinkSet", "CSV_COLUMNS", "to_json_line"]
+
+CSV_COLUMNS = (
+    "t", "tick", "x_m", "y_m", "theta_rad",
+    "cov_xx", "cov_xy", "cov_xtheta", "cov_yy", "cov_ytheta", "cov_thetatheta",
+    "valid", "eps_r", "eps_l", "b_m", "eps_g", "bias_g_rad_s", "update_a", "update_b",
+)
+
+
+def _jsonable(value: Any) -> Any:
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    if hasattr(value, "tolist"):
+        return value.tolist()
+    return value
+
+
+def to_json_line(record: Mapping[str, Any]) -> str:
+    """One record as a compact JSON line (NaN/inf become null, so every line is valid JSON)."""
+    return json.dumps(record, default=_jsonable, allow_nan=False, separators=(",", ":")) + "\n"
+
+
+def _clean(record: Mapping[str, Any]) -> Any:
+    if isinstance(record, Mapping):
+        return {k: _clean(v) for k, v in record.items()}
+    if isinstance(record, (list, tuple)):
+        return [_clean(v) for v in record]
+    return _jsonable(record)
+
+
+class Sink(ABC):
+    name = "sink"
+
+    def __init__(self) -> None:
+        self.written = 0
+        self.errors = 0
+        self._last_error_log = -1e18
+
+    @abstractmethod
+    def write(self, record: Mapping[str, Any]) -> None: ...
+
+    def flush(self) -> None:  # noqa: B027 - optional hook, most sinks send at once
+        """Push buffered output to its destination."""
+
+    def close(self) -> None:
+        self.flush()
+
+    def _error(self, exc: BaseException) -> None:
+        self.errors += 1
+        now = time.monotonic()
+        if now - self._last_error_log > 60:
+            self._last_error_log = now
+            log.warning("sink %s: write failed (%s); %d errors so far, continuing", self.name, exc, self.errors)
+
+
+class JsonLinesSink(Sink):
+    """JSON lines to a file path or ``-`` (stdout). Each line is written whole and flushed."""
+
+    name = "jsonl"
+
+    def __init__(self, target: str | TextIO) -> None:
+        super().__init__()
+        if isinstance(target, str):
+            self._fh: TextIO = sys.stdout if target == "-" else open(target, "w", encoding="utf-8")  # noqa: SIM115
+            self._owns = target != "-"
+        else:
+            self._fh, self._owns = target, False
+
+    def write(self, record: Mapping[str, Any]) -> None:
+        self._fh.write(to_json_line(_clean(record)))
+        self.written += 1
+
+    def flush(self) -> None:
+        self._fh.flush()
+
+    def close(self) -> None:
+        self.flush()
+        if self._owns:
+            self._fh.close()
+
+
+def csv_row(record: Mapping[str, Any]) -> list[Any]:
+    cov = record.get("cov") or [[math.nan] * 3] * 3
+    calib = record.get("calib") or {}
+    updates = record.get("updates") or {}
+    return [
+        record.get("t"), record.get("tick"), record.get("x_m"), record.get("y_m"), record.get("theta_rad"),
+        cov[0][0], cov[0][1], cov[0][2], cov[1][1], cov[1][2], cov[2][2],
+        int(bool(record.get("valid"))),
+        calib.get("eps_r"), calib.get("eps_l"), calib.get("b_m"), calib.get("eps_g"), calib.get("bias_g_rad_s"),
+        updates.get("A"), updates.get("B"),
+    ]
+
+
+class CsvSink(Sink):
+    """CSV with the header :data:`CSV_COLUMNS`."""
+
+    name = "csv"
+
+    def __init__(self, path: str) -> None:
+        super().__init__()
+        self._fh = sys.stdout if path == "-" else open(path, "w", encoding="utf-8", newline="")  # noqa: SIM115
+        self._owns = path != "-"
+        self._writer = csv.writer(self._fh)
+        self._writer.writerow(CSV_COLUMNS)
+
+    def write(self, record: Mapping[str, Any]) -> None:
+        self._writer.writerow(csv_row(record))
+        self.written += 1
+
+    def flush(self) -> None:
+        self._fh.flush()
+
+    def close(self) -> None:
+        self.flush()
+        if self._owns:
+            self._fh.close()
+
+
+def parse_host_port(text: str, default_port: int) -> tuple[str, int]:
+    host, sep, port = text.rpartition(":")
+    if not sep:
+        return text or "127.0.0.1", default_port
+    try:
+        return host or "127.0.0.1", int(port)
+    except ValueError as exc:
+        raise ValueError(f"bad address {text!r}: port must be a number") from exc
+
+
+class UdpSink(Sink):
+    """One JSON datagram per estimate to ``host:port`` (loopback by default)."""
+
+    name = "udp"
+
+    def __init__(self, address: str = "127.0.0.1:9870") -> None:
+        super().__init__()
+        self.address = parse_host_port(address, 9870)
+        self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+
+    def write(self, record: Mapping[str, Any]) -> None:
+        try:
+            self._sock.sendto(to_json_line(_clean(record)).encode(), self.address)
+            self.written += 1
+        except OSError as exc:  # no listener, network down: count and go on
+            self._error(exc)
+
+    def close(self) -> None:
+        self._sock.close()
+
+
+class CanPoseSink(Sink):
+    """Pose broadcast as CAN frames laid out in the shipped DBC (``firmware_bridge/data/bridge.dbc``)."""
+
+    name = "can"
+
+    def __init__(self, bus: Any) -> None:
+        super().__init__()
+        from firmware_bridge.protocols import can_frames
+
+        self._encode = can_frames.encode_pose_frames
+        self._bus = bus
+        self._seq = 0
+
+    def write(self, record: Mapping[str, Any]) -> None:
+        try:
+            for msg in self._encode(x_m=record["x_m"], y_m=record["y_m"], theta_rad=record["theta_rad"],
+                                    valid=bool(record.get("valid")), sequence=self._seq % 256):
+                self._bus.send(msg)
+            self._seq += 1
+            self.written += 1
+        except Exception as exc:  # a CAN bus error must not stop the other sinks
+            self._error(exc)
+
+    def close(self) -> None:
+        shutdown = getattr(self._bus, "shutdown", None)
+        if shutdown is not None:
+            shutdown()
+
+
+class _Worker:
+    _STOP = object()
+
+    def __init__(self, sink: Sink, maxsize: int) -> None:
+        self.sink = sink
+        self.queue: queue.Queue[Any] = queue.Queue(maxsize)
+        self.dropped = 0
+        self.thread = threading.Thread(target=self._run, name=f"sink-{sink.name}", daemon=True)
+        self.thread.start()
+
+    def put(self, record: Mapping[str, Any]) -> None:
+        try:
+            self.queue.put_nowait(record)
+        except queue.Full:
+            self.dropped += 1
+
+    def _run(self) -> None:
+        last_flush = time.monotonic()
+        while True:
+            item = self.queue.get()
+            if item is self._STOP:
+                break
+            try:
+                self.sink.write(item)
+            except Exception as exc:
+                self.sink._error(exc)
+            if self.queue.empty() or time.monotonic() - last_flush > 1.0:
+                try:
+                    self.sink.flush()
+                except Exception as exc:
+                    self.sink._error(exc)
+                last_flush = time.monotonic()
+
+    def close(self, timeout_s: float) -> None:
+        self.queue.put(self._STOP)  # blocking put: everything queued before it is written
+        self.thread.join(timeout_s)
+
+
+class SinkSet:
+    """All sinks of a run. ``emit`` never blocks the tick."""
+
+    def __init__(self, sinks: list[Sink], *, threaded: bool = True, queue_size: int = 1024) -> None:
+        self.sinks = sinks
+        self.threaded = threaded
+        self._workers = [_Worker(s, queue_size) for s in sinks] if threaded else []
+
+    def emit(self, record: Mapping[str, Any]) -> None:
+        if self.threaded:
+            for w in self._workers:
+                w.put(record)
+            return
+        for s in self.sinks:
+            try:
+                s.write(record)
+            except Exception as exc:
+                s._error(exc)
+
+    def stats(self) -> dict[str, dict[str, int]]:
+        dropped = {w.sink.name: w.dropped for w in self._workers}
+        return {s.name: {"written": s.written, "errors": s.errors, "dropped": dropped.get(s.name, 0)}
+                for s in self.sinks}
+
+    def close(self, timeout_s: float = 5.0) -> None:
+        """Drain every queue, flush and close every sink."""
+        for w in self._workers:
+            w.close(timeout_s)
+        for s in self.sinks:
+            try:
+                s.close()
+            except Exception as exc:
+                s._error(exc)
+
+
+def records_to_csv_text(records: list[Mapping[str, Any]]) -> str:
+    """CSV text of ``records`` (used by tests and tools)."""
+    buf = io.StringIO()
+    w = csv.writer(buf)
+    w.writerow(CSV_COLUMNS)
+    for r in records:
+        w.writerow(csv_row(r))
+    return buf.getvalue()
