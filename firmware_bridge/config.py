@@ -1,0 +1,277 @@
+"""The bridge's TOML configuration: schema, defaults, validation.
+
+The schema is the dataclasses below: one per ``[section]``, one field per key,
+with its type, default and allowed values. :func:`load_config` reads a file with
+the stdlib ``tomllib`` and validates every key: an unknown section or key, a
+wrong type or an out-of-range value raises :class:`~firmware_bridge.errors.ConfigError`
+naming the key and the file (the CLI exits with code 2). ``firmware-bridge
+config example`` prints a complete, commented example (``data/example.toml``),
+which is also what runs when no config is given: every device emulated.
+
+Units are in the key names (``period_s``, ``rate_hz``, ``wheelbase_m``).
+Transports are URLs (``serial:///dev/ttyS0?baud=9600``, ``tcp://127.0.0.1:8101``,
+``i2c:1``, ``can:socketcan:can0``) or ``emu:...`` for the in-process emulators.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import tomllib
+import types
+import typing
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+from firmware_bridge.errors import ConfigError
+
+__all__ = [
+    "BridgeConfig", "RobotConfig", "CompassConfig", "GyroConfig", "FilterSection", "SchedulerConfig",
+    "SinksConfig", "CaptureConfig", "CalibrationConfig", "EmulationConfig",
+    "load_config", "parse_config", "example_config_text", "default_config",
+]
+
+FUSION_MODES = ("odometry", "gyro", "og", "ogc")
+GYRO_SOURCES = ("i2c-adc", "can-adc", "gyropac")
+ROUTES = ("rectangle", "umbmark-cw", "umbmark-ccw", "figure-eight", "random", "idle")
+
+
+def _choice(*values: str):
+    def check(v: Any) -> str | None:
+        return None if v in values else f"must be one of {', '.join(map(repr, values))}"
+    return check
+
+
+def _range(lo: float | None = None, hi: float | None = None, *, open_lo: bool = False):
+    def check(v: Any) -> str | None:
+        if lo is not None and (v <= lo if open_lo else v < lo):
+            return f"must be {'>' if open_lo else '>='} {lo}"
+        if hi is not None and v > hi:
+            return f"must be <= {hi}"
+        return None
+    return check
+
+
+def _opt(check):
+    return {"check": check}
+
+
+@dataclass(frozen=True)
+class RobotConfig:
+    transport: str = "emu:pioneer"
+    ticks_per_mm: float = field(default=128.0, metadata=_opt(_range(0, open_lo=True)))
+    wheelbase_m: float = field(default=0.357, metadata=_opt(_range(0.05, 2.0)))
+    sync_timeout_s: float = field(default=1.0, metadata=_opt(_range(0.05, 30)))
+    link_timeout_s: float = field(default=2.0, metadata=_opt(_range(0.2, 60)))
+    pulse_period_s: float = field(default=0.5, metadata=_opt(_range(0.05, 1.9)))
+    encoder_stream: bool = True
+
+
+@dataclass(frozen=True)
+class CompassConfig:
+    enabled: bool = True
+    transport: str = "emu:i2c"
+    address: int = field(default=0x60, metadata=_opt(_range(0x03, 0x77)))
+    period_s: float = field(default=0.1, metadata=_opt(_range(0.033, 10)))
+    stale_after_s: float = field(default=0.5, metadata=_opt(_range(0.05, 60)))
+    # degrees; "auto" = captured at start-up so that the start heading is 0
+    heading_offset_deg: float | str = field(default="auto")
+
+
+@dataclass(frozen=True)
+class GyroConfig:
+    enabled: bool = True
+    source: str = field(default="i2c-adc", metadata=_opt(_choice(*GYRO_SOURCES)))
+    transport: str = "emu:i2c"
+    address: int = field(default=0x48, metadata=_opt(_range(0x03, 0x77)))
+    rate_hz: float = field(default=100.0, metadata=_opt(_range(1, 1000)))
+    adc_full_scale_v: float = field(default=6.144, metadata=_opt(_range(0.256, 6.144)))
+    null_v: float = field(default=2.5, metadata=_opt(_range(0, 5)))
+    scale_v_per_deg_s: float = field(default=0.020, metadata=_opt(_range(0, 1, open_lo=True)))
+    supply_v: float = field(default=5.0, metadata=_opt(_range(3, 6)))
+    null_calibration_s: float = field(default=2.0, metadata=_opt(_range(0, 60)))
+    stale_after_s: float = field(default=0.2, metadata=_opt(_range(0.01, 60)))
+
+
+@dataclass(frozen=True)
+class FilterSection:
+    mode: str = field(default="ogc", metadata=_opt(_choice(*FUSION_MODES)))
+    # Gates on the normalized innovation squared (1 dof). 9.0 <-> p = 0.0027 (3 sigma).
+    gate_a_chi2: float = field(default=9.0, metadata=_opt(_range(0, open_lo=True)))
+    gate_a_probability: float = field(default=0.0027, metadata=_opt(_range(0, 1)))
+    gate_b_chi2: float = field(default=9.0, metadata=_opt(_range(0, open_lo=True)))
+    gate_b_probability: float = field(default=0.0027, metadata=_opt(_range(0, 1)))
+    compass_fail_after_s: float = field(default=10.0, metadata=_opt(_range(0, open_lo=True)))
+    compass_recover_consistent_n: int = field(default=5, metadata=_opt(_range(1, 1000)))
+    # Overrides of estimation.noise.NoiseConfig fields, by name (checked against that dataclass).
+    noise: dict[str, float] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class SchedulerConfig:
+    rate_hz: float = field(default=10.0, metadata=_opt(_range(0, 100, open_lo=True)))
+    fifo_priority: int = field(default=0, metadata=_opt(_range(0, 99)))  # 0 = default scheduling
+    lock_memory: bool = False
+    cpu_affinity: list[int] = field(default_factory=list)
+    switch_interval_s: float = field(default=0.0, metadata=_opt(_range(0, 1)))  # 0 = Python's default
+
+
+@dataclass(frozen=True)
+class SinksConfig:
+    jsonl: str = ""  # path, "-" for stdout, "" off
+    csv: str = ""
+    udp: str = ""  # "127.0.0.1:9870"
+    can: str = ""  # "can:virtual:pose", "can:socketcan:can0"
+    queue_size: int = field(default=1024, metadata=_opt(_range(1, 1_000_000)))
+    status_period_s: float = field(default=5.0, metadata=_opt(_range(0, 3600)))
+
+
+@dataclass(frozen=True)
+class CaptureConfig:
+    file: str = ""  # "run.pcapng"; "" = no capture
+    max_bytes: int = field(default=0, metadata=_opt(_range(0)))  # 0 = no rotation
+    can_log: str = ""  # also write the CAN side through python-can (".blf", ".asc", ".log")
+
+
+@dataclass(frozen=True)
+class CalibrationConfig:
+    file: str = ""  # loaded at start when it exists, saved at shutdown
+    save_on_exit: bool = True
+
+
+@dataclass(frozen=True)
+class EmulationConfig:
+    route: str = field(default="rectangle", metadata=_opt(_choice(*ROUTES)))
+    laps: int = field(default=1, metadata=_opt(_range(1, 10000)))
+    seed: int = 1
+    errors: str = field(default="table1", metadata=_opt(_choice("table1", "none")))
+
+
+@dataclass(frozen=True)
+class BridgeConfig:
+    robot: RobotConfig = field(default_factory=RobotConfig)
+    compass: CompassConfig = field(default_factory=CompassConfig)
+    gyro: GyroConfig = field(default_factory=GyroConfig)
+    filter: FilterSection = field(default_factory=FilterSection)
+    scheduler: SchedulerConfig = field(default_factory=SchedulerConfig)
+    sinks: SinksConfig = field(default_factory=SinksConfig)
+    capture: CaptureConfig = field(default_factory=CaptureConfig)
+    calibration: CalibrationConfig = field(default_factory=CalibrationConfig)
+    emulation: EmulationConfig = field(default_factory=EmulationConfig)
+    source: str = "<defaults>"
+
+    def replace(self, **sections: Any) -> BridgeConfig:
+        return dataclasses.replace(self, **sections)
+
+
+def _type_ok(value: Any, hint: Any) -> bool:
+    origin = typing.get_origin(hint)
+    if origin in (types.UnionType, typing.Union):
+        return any(_type_ok(value, h) for h in typing.get_args(hint))
+    if origin is list:
+        (item,) = typing.get_args(hint)
+        return isinstance(value, list) and all(_type_ok(v, item) for v in value)
+    if origin is dict:
+        _k, v_hint = typing.get_args(hint)
+        return isinstance(value, dict) and all(isinstance(k, str) and _type_ok(v, v_hint) for k, v in value.items())
+    if hint is float:
+        return isinstance(value, (int, float)) and not isinstance(value, bool)
+    if hint is int:
+        return isinstance(value, int) and not isinstance(value, bool)
+    return isinstance(value, hint)
+
+
+def _type_name(hint: Any) -> str:
+    origin = typing.get_origin(hint)
+    if origin in (types.UnionType, typing.Union):
+        return " or ".join(_type_name(h) for h in typing.get_args(hint))
+    if origin is list:
+        return f"list of {_type_name(typing.get_args(hint)[0])}"
+    if origin is dict:
+        return "table"
+    return {float: "number", int: "integer", str: "string", bool: "boolean"}.get(hint, getattr(hint, "__name__", str(hint)))
+
+
+def _build_section(cls: type, data: Any, section: str, source: str) -> Any:
+    if not isinstance(data, dict):
+        raise ConfigError("must be a table", key=section, source=source)
+    hints = typing.get_type_hints(cls)
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    kwargs: dict[str, Any] = {}
+    for key, value in data.items():
+        full = f"{section}.{key}"
+        if key not in fields:
+            raise ConfigError(f"unknown key; valid keys: {', '.join(fields)}", key=full, source=source)
+        hint = hints[key]
+        if not _type_ok(value, hint):
+            raise ConfigError(f"must be a {_type_name(hint)}, got {value!r}", key=full, source=source)
+        if hint is float or (typing.get_origin(hint) in (types.UnionType, typing.Union) and isinstance(value, int)
+                             and float in typing.get_args(hint) and not isinstance(value, bool)):
+            value = float(value)
+        check = fields[key].metadata.get("check")
+        if check is not None:
+            problem = check(value)
+            if problem:
+                raise ConfigError(f"{problem}, got {value!r}", key=full, source=source)
+        kwargs[key] = value
+    obj = cls(**kwargs)
+    _cross_check(obj, section, source)
+    return obj
+
+
+def _cross_check(obj: Any, section: str, source: str) -> None:
+    if isinstance(obj, CompassConfig) and isinstance(obj.heading_offset_deg, str) and obj.heading_offset_deg != "auto":
+        raise ConfigError('must be a number of degrees or "auto"', key="compass.heading_offset_deg", source=source)
+    if isinstance(obj, FilterSection) and obj.noise:
+        from firmware_bridge.estimation.noise import NoiseConfig
+
+        valid = {f.name for f in dataclasses.fields(NoiseConfig)}
+        for k in obj.noise:
+            if k not in valid:
+                raise ConfigError(f"unknown noise figure; valid: {', '.join(sorted(valid))}",
+                                  key=f"filter.noise.{k}", source=source)
+            if not obj.noise[k] >= 0:
+                raise ConfigError("must be >= 0", key=f"filter.noise.{k}", source=source)
+
+
+_SECTIONS: dict[str, type] = {f.name: f.default_factory for f in dataclasses.fields(BridgeConfig)  # type: ignore[misc]
+                              if f.name != "source"}
+
+
+def parse_config(data: dict[str, Any], source: str = "<config>") -> BridgeConfig:
+    """Validate an already-parsed TOML document."""
+    sections: dict[str, Any] = {}
+    for name, value in data.items():
+        if name not in _SECTIONS:
+            raise ConfigError(f"unknown section; valid sections: {', '.join(_SECTIONS)}", key=name, source=source)
+        sections[name] = _build_section(_SECTIONS[name], value, name, source)
+    return BridgeConfig(**sections, source=source)
+
+
+def load_config(path: str | Path) -> BridgeConfig:
+    """Read and validate a TOML config file."""
+    p = Path(path)
+    try:
+        raw = p.read_bytes()
+    except FileNotFoundError:
+        raise ConfigError("file not found", source=str(p)) from None
+    except OSError as exc:
+        raise ConfigError(f"cannot read: {exc.strerror or exc}", source=str(p)) from None
+    try:
+        data = tomllib.loads(raw.decode("utf-8"))
+    except UnicodeDecodeError as exc:
+        raise ConfigError(f"not UTF-8 text (byte {exc.start})", source=str(p)) from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"not valid TOML: {exc}", source=str(p)) from None
+    return parse_config(data, str(p))
+
+
+def example_config_text() -> str:
+    """The commented example config shipped with the package."""
+    return resources.files("firmware_bridge").joinpath("data/example.toml").read_text(encoding="utf-8")
+
+
+def default_config() -> BridgeConfig:
+    """What ``run`` uses without ``--config``: the example, every device emulated."""
+    return parse_config(tomllib.loads(example_config_text()), "<built-in example>")

@@ -1,0 +1,70 @@
+"""Config validation: every mistake names the key and the file."""
+
+from __future__ import annotations
+
+import dataclasses
+import tomllib
+
+import pytest
+
+from firmware_bridge.config import BridgeConfig, default_config, example_config_text, load_config
+from firmware_bridge.errors import ConfigError
+
+
+def test_example_sets_every_key_of_the_schema():
+    data = tomllib.loads(example_config_text())
+    for section in dataclasses.fields(BridgeConfig):
+        if section.name == "source":
+            continue
+        keys = {f.name for f in dataclasses.fields(section.default_factory)}
+        documented = set(data.get(section.name, {}))
+        # 'noise' is documented as a commented-out table
+        assert keys - documented <= {"noise"}, (section.name, keys - documented)
+
+
+def test_example_values_equal_the_schema_defaults():
+    cfg = default_config()
+    assert cfg.robot == type(cfg.robot)()
+    assert cfg.filter == type(cfg.filter)()
+    assert cfg.scheduler.rate_hz == 10.0
+
+
+@pytest.mark.parametrize("text, key, fragment", [
+    ("[robot]\nbaud = 9600\n", "robot.baud", "unknown key"),
+    ("[robt]\n", "robt", "unknown section"),
+    ("[scheduler]\nrate_hz = 'fast'\n", "scheduler.rate_hz", "must be a number"),
+    ("[scheduler]\nrate_hz = 250.0\n", "scheduler.rate_hz", "must be <= 100"),
+    ("[filter]\nmode = 'ekf'\n", "filter.mode", "must be one of"),
+    ("[compass]\naddress = 0x90\n", "compass.address", "must be <="),
+    ("[compass]\nheading_offset_deg = 'north'\n", "compass.heading_offset_deg", "auto"),
+    ("[robot]\nencoder_stream = 1\n", "robot.encoder_stream", "boolean"),
+    ("robot = 3\n", "robot", "must be a table"),
+])
+def test_bad_config_names_key_and_file(tmp_path, text, key, fragment):
+    path = tmp_path / "bad.toml"
+    path.write_text(text)
+    with pytest.raises(ConfigError) as info:
+        load_config(path)
+    msg = str(info.value)
+    assert str(path) in msg and f"[{key}]" in msg and fragment in msg
+    assert info.value.key == key
+
+
+def test_not_toml_and_missing_file_are_clear(tmp_path):
+    path = tmp_path / "x.toml"
+    path.write_text("[robot\ntransport=")
+    with pytest.raises(ConfigError, match="not valid TOML"):
+        load_config(path)
+    with pytest.raises(ConfigError, match="file not found"):
+        load_config(tmp_path / "nope.toml")
+    path.write_bytes(b"\xff\xfe[robot]")
+    with pytest.raises(ConfigError, match="UTF-8"):
+        load_config(path)
+
+
+def test_integers_are_accepted_where_numbers_are_expected(tmp_path):
+    path = tmp_path / "ok.toml"
+    path.write_text("[scheduler]\nrate_hz = 50\n[compass]\nheading_offset_deg = 12\n")
+    cfg = load_config(path)
+    assert cfg.scheduler.rate_hz == 50.0 and isinstance(cfg.scheduler.rate_hz, float)
+    assert cfg.compass.heading_offset_deg == 12.0
