@@ -3,14 +3,20 @@
 The body integrates the *true* pose from the true wheel surface speeds, exactly
 (constant wheel speeds over a step give an arc). The motor controller of the
 Pioneer emulator sets the wheel speeds; the encoder model turns the true wheel
-travel into the ticks the robot reports, through a per-wheel tick scale, so that
-systematic errors live in the sensors, not in the motion::
+rotation into the ticks the robot reports, through a per-wheel tick scale, so
+that systematic errors live in the sensors, not in the motion.
 
-    true travel of wheel i:  s_i      (m)
-    reported ticks:          round((1 + eps_i) * s_i * ticks_per_m)
+A wheel's *rotation* (rolled distance, what its encoder counts) and its
+*ground travel* (how far its contact point moved, what moves the pose) differ
+by a slip term, which is zero unless the caller passes one::
+
+    rotation of wheel i:     r_i          (m, wheel angle x radius)
+    ground travel of wheel:  g_i = r_i + slip_i
+    reported ticks:          round((1 + eps_i) * r_i * ticks_per_m)
+    pose:                    exact arc of (g_L, g_R) over the true wheelbase
 
 ``emulators.world.World`` builds on this body and adds the error model
-(wheelbase error, slip, bumps) and the truth record.
+(wheelbase error, slip noise, bumps) and the truth record.
 """
 
 from __future__ import annotations
@@ -42,6 +48,8 @@ class DiffDriveBody:
             raise ValueError(f"wheelbase_m must be > 0, got {wheelbase_m}")
         if ticks_per_m <= 0:
             raise ValueError(f"ticks_per_m must be > 0, got {ticks_per_m}")
+        if encoder_scale_left <= 0 or encoder_scale_right <= 0:
+            raise ValueError(f"encoder scales must be > 0, got {encoder_scale_left}, {encoder_scale_right}")
         self.wheelbase_m = wheelbase_m
         self.ticks_per_m = ticks_per_m
         self.encoder_scale_left = encoder_scale_left
@@ -52,8 +60,10 @@ class DiffDriveBody:
         self.theta_rad = 0.0
         self.v_left_m_s = 0.0
         self.v_right_m_s = 0.0
-        self.travel_left_m = 0.0  # true cumulative wheel travel
+        self.travel_left_m = 0.0  # cumulative wheel rotation (rolled distance), what the encoders see
         self.travel_right_m = 0.0
+        self.ground_left_m = 0.0  # cumulative ground travel of the contact points (rotation + slip)
+        self.ground_right_m = 0.0
         self.reported_left_m = 0.0  # what the encoders measured (scale applied, before rounding)
         self.reported_right_m = 0.0
 
@@ -81,10 +91,17 @@ class DiffDriveBody:
         return (round(self.reported_left_m * self.ticks_per_m), round(self.reported_right_m * self.ticks_per_m))
 
     # -- motion -------------------------------------------------------------------
-    def move_wheels(self, d_left_m: float, d_right_m: float) -> None:
-        """Apply true wheel travel: exact arc for the pose, scaled for the encoders."""
-        d_center = 0.5 * (d_left_m + d_right_m)
-        d_theta = (d_right_m - d_left_m) / self.wheelbase_m
+    def move_wheels(self, d_left_m: float, d_right_m: float,
+                    slip_left_m: float = 0.0, slip_right_m: float = 0.0) -> None:
+        """Apply one step of wheel rotation ``d_*`` whose ground travel is ``d_* + slip_*``.
+
+        The pose follows the exact arc of the ground travel; the encoders count
+        the rotation through their scale.
+        """
+        g_left = d_left_m + slip_left_m
+        g_right = d_right_m + slip_right_m
+        d_center = 0.5 * (g_left + g_right)
+        d_theta = (g_right - g_left) / self.wheelbase_m
         if abs(d_theta) < 1e-12:
             self.x_m += d_center * math.cos(self.theta_rad)
             self.y_m += d_center * math.sin(self.theta_rad)
@@ -95,6 +112,8 @@ class DiffDriveBody:
         self.theta_rad += d_theta
         self.travel_left_m += d_left_m
         self.travel_right_m += d_right_m
+        self.ground_left_m += g_left
+        self.ground_right_m += g_right
         self.reported_left_m += self.encoder_scale_left * d_left_m
         self.reported_right_m += self.encoder_scale_right * d_right_m
 

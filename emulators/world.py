@@ -1,0 +1,467 @@
+"""The ground-truth world: the true robot body with its error model and the truth record.
+
+``World`` *is* the body that the Pioneer emulator's motor controller drives
+(``set_wheel_speeds``, ``step_to(now)`` every ~10 ms). It adds to the ideal
+:class:`~emulators.body.DiffDriveBody`:
+
+* systematic errors (:class:`SystematicErrors`): the true encoder scales
+  ``1 + eps_i``, the true wheelbase ``B_nominal + b``, and the gyro and compass
+  error parameters that the sensor emulators apply;
+* non-systematic errors (:class:`NonSystematicErrors`): wheel slip whose
+  variance grows with the distance each wheel rolls, and bumps (heading and
+  sideways position kicks) arriving as a Poisson process in distance and/or
+  time, drawn from a seeded RNG, so a run is deterministic given the seed and
+  the same sequence of calls;
+* the truth record ``(t, x, y, theta, v, omega)`` every ``truth_record_period_s``
+  into a fixed-size ring buffer (memory-flat for 24 h runs) and optionally
+  streamed to a callback.
+
+Conventions::
+
+    map frame:   x, y in metres; theta counter-clockwise from +x, radians, unwrapped
+    slip:        ground_i = rotation_i + N(0, slip_var_m2_per_m * |rotation_i|)   per wheel
+    gyro:        rate_meas = (1 + gyro_scale_error) * true_rate + gyro_bias_rad_s  (+ the emulator's noise)
+    compass:     true_bearing_deg = wrap360(bearing_at_theta0_deg - degrees(theta))
+                 (clockwise from magnetic north; default 0: the map +x axis faces
+                 magnetic north, +y faces west = bearing 270)
+                 bearing_meas = wrap360(true + compass_error_deg(true)), where
+                 compass_error_deg(b) = offset + amp * sin(radians(b + phase))
+
+The driver's ``theta_C = wrap(theta_offset - bearing)`` recovers ``theta`` with
+``theta_offset = radians(bearing_at_theta0_deg)``.
+
+Table 1 of the seed paper (ranges of the systematic errors, printed as ratios
+``1 + eps``) bounds :meth:`SystematicErrors.draw`. The paper gives nothing for
+the compass; offsets within +-3 deg and a one-cycle deviation of up to 3 deg
+amplitude are this module's assumption (a calibrated CMPS03 indoors).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from emulators.body import DiffDriveBody
+from firmware_bridge.runtime.clock import Clock, TimerHandle
+
+__all__ = [
+    "TABLE1_RANGES",
+    "SystematicErrors",
+    "NonSystematicErrors",
+    "GyroErrorParams",
+    "WorldParams",
+    "TruthSample",
+    "TruthRecord",
+    "World",
+    "wrap360",
+]
+
+# Table 1 of the paper as ikf-model.md reads it, as (low, high) of the *error*
+# (the printed ratios minus 1 for the scales), plus this module's compass assumption.
+TABLE1_RANGES: dict[str, tuple[float, float]] = {
+    "eps_left": (0.9962 - 1.0, 1.0004 - 1.0),
+    "eps_right": (0.9947 - 1.0, 1.0010 - 1.0),
+    "wheelbase_error_m": (0.0, 0.009),
+    "gyro_scale_error": (0.0, 0.0078),
+    "gyro_bias_rad_s": (-0.0004, 0.0038),
+    "compass_offset_deg": (-3.0, 3.0),  # assumption, not in the paper
+    "compass_deviation_amp_deg": (0.0, 3.0),  # assumption, not in the paper
+    "compass_deviation_phase_deg": (0.0, 360.0),  # assumption, not in the paper
+}
+
+
+def wrap360(angle_deg: float) -> float:
+    """Wrap degrees into [0, 360)."""
+    wrapped = math.fmod(angle_deg, 360.0)
+    if wrapped < 0.0:
+        wrapped += 360.0
+    return 0.0 if wrapped >= 360.0 else wrapped
+
+
+@dataclass(frozen=True, slots=True)
+class GyroErrorParams:
+    """What the gyro emulator applies: ``rate_meas = scale * true_rate + bias_rad_s``."""
+
+    scale: float
+    bias_rad_s: float
+
+
+@dataclass(frozen=True, slots=True)
+class SystematicErrors:
+    """The true, constant errors of one robot (see the module docstring for the models)."""
+
+    eps_left: float = 0.0
+    eps_right: float = 0.0
+    wheelbase_error_m: float = 0.0
+    gyro_scale_error: float = 0.0
+    gyro_bias_rad_s: float = 0.0
+    compass_offset_deg: float = 0.0
+    compass_deviation_amp_deg: float = 0.0
+    compass_deviation_phase_deg: float = 0.0
+
+    @classmethod
+    def none(cls) -> SystematicErrors:
+        """An ideal robot."""
+        return cls()
+
+    @classmethod
+    def draw(cls, rng: np.random.Generator) -> SystematicErrors:
+        """Draw every error uniformly inside :data:`TABLE1_RANGES` (in field order)."""
+        values = {name: float(rng.uniform(low, high)) for name, (low, high) in TABLE1_RANGES.items()}
+        return cls(**values)
+
+    def compass_error_deg(self, true_bearing_deg: float) -> float:
+        """Offset plus one-cycle deviation, in degrees, to add to the true bearing."""
+        return self.compass_offset_deg + self.compass_deviation_amp_deg * math.sin(
+            math.radians(true_bearing_deg + self.compass_deviation_phase_deg))
+
+    def gyro_error_params(self) -> GyroErrorParams:
+        return GyroErrorParams(1.0 + self.gyro_scale_error, self.gyro_bias_rad_s)
+
+
+@dataclass(frozen=True, slots=True)
+class NonSystematicErrors:
+    """Random errors: wheel slip and bumps. All zero by default (an ideal floor).
+
+    ``slip_var_m2_per_m`` is the *variance* (m^2) of each wheel's slip per metre
+    the wheel rolls. Bumps arrive at ``bump_rate_per_m`` per metre of wheel travel
+    (mean of both wheels' |rotation|) plus ``bump_rate_per_s`` per second (moving
+    or not); each kicks the heading by N(0, bump_heading_sigma_rad^2) and shoves
+    the robot sideways by N(0, bump_position_sigma_m^2), spread evenly over
+    ``bump_duration_s`` (0 = instantaneous) so that a gyro sampling the true
+    rate sees it. Encoders never see a bump.
+    """
+
+    slip_var_m2_per_m: float = 0.0
+    bump_rate_per_m: float = 0.0
+    bump_rate_per_s: float = 0.0
+    bump_heading_sigma_rad: float = 0.0
+    bump_position_sigma_m: float = 0.0
+    bump_duration_s: float = 0.1
+
+    def __post_init__(self) -> None:
+        for name in ("slip_var_m2_per_m", "bump_rate_per_m", "bump_rate_per_s",
+                     "bump_heading_sigma_rad", "bump_position_sigma_m", "bump_duration_s"):
+            value = getattr(self, name)
+            if not (value >= 0.0 and math.isfinite(value)):
+                raise ValueError(f"{name} must be finite and >= 0, got {value!r}")
+
+    @classmethod
+    def typical(cls) -> NonSystematicErrors:
+        """An indoor floor (assumption): 1 mm/sqrt(m) slip per wheel, a bump every 50 m."""
+        return cls(slip_var_m2_per_m=1e-6, bump_rate_per_m=0.02, bump_heading_sigma_rad=math.radians(0.5),
+                   bump_position_sigma_m=0.005)
+
+
+@dataclass(frozen=True, slots=True)
+class WorldParams:
+    """Everything that defines one simulated robot and floor."""
+
+    nominal_wheelbase_m: float = 0.357
+    ticks_per_m: float = 128_000.0  # 128 ticks/mm: an assumption shared with the driver default
+    systematic: SystematicErrors = field(default_factory=SystematicErrors.none)
+    nonsystematic: NonSystematicErrors = field(default_factory=NonSystematicErrors)
+    seed: int = 0
+    truth_record_period_s: float = 0.05
+    bearing_at_theta0_deg: float = 0.0
+
+    def __post_init__(self) -> None:
+        if not self.nominal_wheelbase_m > 0:
+            raise ValueError(f"nominal_wheelbase_m must be > 0, got {self.nominal_wheelbase_m!r}")
+        if self.nominal_wheelbase_m + self.systematic.wheelbase_error_m <= 0:
+            raise ValueError("the true wheelbase (nominal + error) must be > 0")
+        if not self.ticks_per_m > 0:
+            raise ValueError(f"ticks_per_m must be > 0, got {self.ticks_per_m!r}")
+        if not self.truth_record_period_s > 0:
+            raise ValueError(f"truth_record_period_s must be > 0, got {self.truth_record_period_s!r}")
+
+    @classmethod
+    def paper(cls, seed: int = 0, **overrides: object) -> WorldParams:
+        """Systematic errors drawn inside Table 1 from ``seed``, typical slip and bumps."""
+        rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(0,)))
+        values: dict[str, object] = {"systematic": SystematicErrors.draw(rng),
+                                     "nonsystematic": NonSystematicErrors.typical(), "seed": seed}
+        values.update(overrides)
+        return cls(**values)  # type: ignore[arg-type]
+
+    @property
+    def true_wheelbase_m(self) -> float:
+        return self.nominal_wheelbase_m + self.systematic.wheelbase_error_m
+
+
+@dataclass(frozen=True, slots=True)
+class TruthSample:
+    t_s: float
+    x_m: float
+    y_m: float
+    theta_rad: float
+    v_m_s: float
+    omega_rad_s: float
+
+
+class TruthRecord:
+    """A fixed-capacity ring buffer of truth rows ``(t_s, x_m, y_m, theta_rad, v_m_s, omega_rad_s)``.
+
+    Memory is allocated once; when full, the oldest rows are overwritten and
+    counted in ``dropped``.
+    """
+
+    COLUMNS = ("t_s", "x_m", "y_m", "theta_rad", "v_m_s", "omega_rad_s")
+
+    def __init__(self, capacity: int) -> None:
+        if capacity < 1:
+            raise ValueError(f"capacity must be >= 1, got {capacity}")
+        self._rows = np.zeros((capacity, len(self.COLUMNS)), dtype=np.float64)
+        self.capacity = capacity
+        self.total = 0  # rows ever appended
+
+    def append(self, sample: TruthSample) -> None:
+        self._rows[self.total % self.capacity] = (sample.t_s, sample.x_m, sample.y_m, sample.theta_rad,
+                                                  sample.v_m_s, sample.omega_rad_s)
+        self.total += 1
+
+    def __len__(self) -> int:
+        return min(self.total, self.capacity)
+
+    @property
+    def dropped(self) -> int:
+        return self.total - len(self)
+
+    def as_array(self) -> np.ndarray:
+        """The kept rows, oldest first (a copy), shape ``(len, 6)``."""
+        if self.total <= self.capacity:
+            return self._rows[: self.total].copy()
+        start = self.total % self.capacity
+        return np.concatenate((self._rows[start:], self._rows[:start]))
+
+    def column(self, name: str) -> np.ndarray:
+        if name not in self.COLUMNS:
+            raise ValueError(f"unknown column {name!r}; valid: {', '.join(self.COLUMNS)}")
+        return self.as_array()[:, self.COLUMNS.index(name)]
+
+    def latest(self) -> TruthSample | None:
+        if self.total == 0:
+            return None
+        return TruthSample(*(float(v) for v in self._rows[(self.total - 1) % self.capacity]))
+
+
+@dataclass(slots=True)
+class _Bump:
+    start_s: float
+    duration_s: float
+    heading_rad: float
+    lateral_m: float
+
+
+class _NormalStream:
+    """Standard normals drawn in blocks from a seeded generator (fast, deterministic)."""
+
+    def __init__(self, rng: np.random.Generator, block: int = 1024) -> None:
+        self._rng = rng
+        self._block = block
+        self._buf = rng.standard_normal(block)
+        self._i = 0
+
+    def __call__(self) -> float:
+        if self._i >= self._block:
+            self._buf = self._rng.standard_normal(self._block)
+            self._i = 0
+        value = self._buf[self._i]
+        self._i += 1
+        return float(value)
+
+
+class World(DiffDriveBody):
+    """The true robot on the floor. See the module docstring.
+
+    With a ``clock``, the world steps itself to ``clock.now()`` before every
+    truth query and before a wheel-speed change (wheel speeds are constant
+    between changes, so lazy stepping is exact), and a periodic timer keeps the
+    truth record going while nobody else steps it; call :meth:`close` to cancel
+    that timer. Without a clock the caller steps it with :meth:`step_to`.
+
+    ``true_yaw_rate_rad_s()`` is the instantaneous rate (wheel speeds over the
+    true wheelbase plus any bump in progress); slip is white in distance, so it
+    has no rate: an emulator that needs the exact heading increment between two
+    samples should difference :meth:`true_heading_rad` instead.
+    """
+
+    def __init__(self, params: WorldParams | None = None, *, clock: Clock | None = None,
+                 on_truth: Callable[[TruthSample], None] | None = None,
+                 record_capacity: int = 72_000) -> None:
+        self.params = params if params is not None else WorldParams()
+        sys_err = self.params.systematic
+        t0_s = clock.now() if clock is not None else 0.0
+        super().__init__(wheelbase_m=self.params.true_wheelbase_m, ticks_per_m=self.params.ticks_per_m,
+                         encoder_scale_left=1.0 + sys_err.eps_left, encoder_scale_right=1.0 + sys_err.eps_right,
+                         t0_s=t0_s)
+        self.clock = clock
+        self.on_truth = on_truth
+        self.truth = TruthRecord(record_capacity)
+        self.bumps_applied = 0
+        ns = self.params.nonsystematic
+        self._slip_sigma_per_sqrt_m = math.sqrt(ns.slip_var_m2_per_m)
+        self._slip_normal = _NormalStream(np.random.default_rng(np.random.SeedSequence(self.params.seed,
+                                                                                       spawn_key=(1,))))
+        self._bump_rng = np.random.default_rng(np.random.SeedSequence(self.params.seed, spawn_key=(2,)))
+        self._m_to_bump = self._draw_gap(ns.bump_rate_per_m)
+        self._s_to_bump = self._draw_gap(ns.bump_rate_per_s)
+        self._bumps: list[_Bump] = []
+        self._t0_s = t0_s
+        self._record_k = 0
+        self._record()  # the initial state at t0
+        self._timer: TimerHandle | None = None
+        if clock is not None:
+            self._timer = clock.call_every(self.params.truth_record_period_s, self.sync)
+
+    # -- lifecycle ------------------------------------------------------------------
+    def close(self) -> None:
+        """Cancel the record timer (idempotent)."""
+        if self._timer is not None:
+            self._timer.cancel()
+            self._timer = None
+
+    def sync(self) -> None:
+        """Step to the clock's now (no-op without a clock)."""
+        if self.clock is not None:
+            self.step_to(self.clock.now())
+
+    # -- commands -------------------------------------------------------------------
+    def set_wheel_speeds(self, left_m_s: float, right_m_s: float) -> None:
+        self.sync()
+        super().set_wheel_speeds(left_m_s, right_m_s)
+
+    def bump(self, heading_kick_rad: float = 0.0, position_kick_m: float = 0.0, *,
+             duration_s: float | None = None) -> None:
+        """Inject one bump now: heading kick (CCW +) and sideways shove (to the robot's left +)."""
+        dur = self.params.nonsystematic.bump_duration_s if duration_s is None else duration_s
+        if dur < 0:
+            raise ValueError(f"duration_s must be >= 0, got {dur}")
+        self.sync()
+        self._start_bump(_Bump(self.t_s, dur, float(heading_kick_rad), float(position_kick_m)))
+
+    # -- stepping -------------------------------------------------------------------
+    def step_to(self, t_s: float) -> None:
+        """Integrate up to ``t_s`` (never backwards), recording truth at each record instant crossed."""
+        period = self.params.truth_record_period_s
+        while t_s > self.t_s:
+            next_record_s = self._t0_s + (self._record_k + 1) * period
+            t_end = min(t_s, next_record_s)
+            self._advance(t_end)
+            if t_end == next_record_s:
+                self._record_k += 1
+                self._record()
+
+    def move_wheels(self, d_left_m: float, d_right_m: float,
+                    slip_left_m: float = 0.0, slip_right_m: float = 0.0) -> None:
+        """Roll the wheels by ``d_*``; the world adds slip noise and counts distance to the next bump."""
+        sigma = self._slip_sigma_per_sqrt_m
+        if sigma > 0.0:
+            if d_left_m != 0.0:
+                slip_left_m += sigma * math.sqrt(abs(d_left_m)) * self._slip_normal()
+            if d_right_m != 0.0:
+                slip_right_m += sigma * math.sqrt(abs(d_right_m)) * self._slip_normal()
+        super().move_wheels(d_left_m, d_right_m, slip_left_m, slip_right_m)
+        rate_per_m = self.params.nonsystematic.bump_rate_per_m
+        if rate_per_m > 0.0:
+            self._m_to_bump -= 0.5 * (abs(d_left_m) + abs(d_right_m))
+            while self._m_to_bump <= 0.0:
+                self._m_to_bump += self._draw_gap(rate_per_m)
+                self._start_random_bump()
+
+    def _advance(self, t_end: float) -> None:
+        t_start = self.t_s
+        dt = t_end - t_start
+        self.move_wheels(self.v_left_m_s * dt, self.v_right_m_s * dt)
+        self.t_s = t_end
+        rate_per_s = self.params.nonsystematic.bump_rate_per_s
+        if rate_per_s > 0.0:
+            self._s_to_bump -= dt
+            while self._s_to_bump <= 0.0:
+                self._s_to_bump += self._draw_gap(rate_per_s)
+                self._start_random_bump(t_start)
+        if self._bumps:
+            self._apply_bumps(t_start, t_end)
+
+    # -- bumps ----------------------------------------------------------------------
+    def _draw_gap(self, rate: float) -> float:
+        return float(self._bump_rng.exponential(1.0 / rate)) if rate > 0.0 else math.inf
+
+    def _start_random_bump(self, start_s: float | None = None) -> None:
+        ns = self.params.nonsystematic
+        heading = ns.bump_heading_sigma_rad * float(self._bump_rng.standard_normal())
+        lateral = ns.bump_position_sigma_m * float(self._bump_rng.standard_normal())
+        self._start_bump(_Bump(self.t_s if start_s is None else start_s, ns.bump_duration_s, heading, lateral))
+
+    def _start_bump(self, bump: _Bump) -> None:
+        self.bumps_applied += 1
+        if bump.duration_s == 0.0:
+            self._kick(bump.heading_rad, bump.lateral_m)
+        else:
+            self._bumps.append(bump)
+
+    def _kick(self, heading_rad: float, lateral_m: float) -> None:
+        self.theta_rad += heading_rad
+        self.x_m -= lateral_m * math.sin(self.theta_rad)
+        self.y_m += lateral_m * math.cos(self.theta_rad)
+
+    def _apply_bumps(self, t_start: float, t_end: float) -> None:
+        still_active = []
+        for bump in self._bumps:
+            end_s = bump.start_s + bump.duration_s
+            overlap = min(t_end, end_s) - max(t_start, bump.start_s)
+            if overlap > 0.0:
+                share = overlap / bump.duration_s
+                self._kick(bump.heading_rad * share, bump.lateral_m * share)
+            if end_s > t_end:
+                still_active.append(bump)
+        self._bumps = still_active
+
+    def _bump_yaw_rate_rad_s(self) -> float:
+        t = self.t_s
+        return sum(b.heading_rad / b.duration_s for b in self._bumps if b.start_s <= t < b.start_s + b.duration_s)
+
+    # -- truth ----------------------------------------------------------------------
+    def _record(self) -> None:
+        sample = TruthSample(self.t_s, self.x_m, self.y_m, self.theta_rad, self.speed_m_s,
+                             self.yaw_rate_rad_s + self._bump_yaw_rate_rad_s())
+        self.truth.append(sample)
+        if self.on_truth is not None:
+            self.on_truth(sample)
+
+    def true_yaw_rate_rad_s(self) -> float:
+        """Instantaneous true yaw rate, CCW + (wheel speeds over the true wheelbase, plus bumps)."""
+        self.sync()
+        return self.yaw_rate_rad_s + self._bump_yaw_rate_rad_s()
+
+    def true_heading_rad(self) -> float:
+        """True heading, CCW from the map x axis, unwrapped (includes slip and bumps)."""
+        self.sync()
+        return self.theta_rad
+
+    def true_bearing_deg(self) -> float:
+        """True magnetic bearing, degrees clockwise from north, in [0, 360)."""
+        self.sync()
+        return wrap360(self.params.bearing_at_theta0_deg - math.degrees(self.theta_rad))
+
+    def compass_error_deg(self, true_bearing_deg: float) -> float:
+        """The compass's systematic error at a true bearing (for the compass emulator)."""
+        return self.params.systematic.compass_error_deg(true_bearing_deg)
+
+    def compass_bearing_deg(self) -> float:
+        """What an ideal-noise CMPS03 with this robot's systematic errors reads now."""
+        true_bearing = self.true_bearing_deg()
+        return wrap360(true_bearing + self.compass_error_deg(true_bearing))
+
+    def gyro_error_params(self) -> GyroErrorParams:
+        """Scale and bias for the gyro emulator."""
+        return self.params.systematic.gyro_error_params()
+
+    def truth_now(self) -> TruthSample:
+        """The true state at the clock's now (or at the last step without a clock)."""
+        self.sync()
+        return TruthSample(self.t_s, self.x_m, self.y_m, self.theta_rad, self.speed_m_s,
+                           self.yaw_rate_rad_s + self._bump_yaw_rate_rad_s())
