@@ -1,0 +1,165 @@
+"""ADS1115 emulator at register level (adc-and-gyro.md 1.1-1.5).
+
+* A write message ``[ptr]`` sets the pointer; ``[ptr, msb, lsb]`` also writes
+  the register (Config, Lo_thresh, Hi_thresh; the Conversion register is
+  read-only and writes to it are ignored). Pointer bits 7:2 must be 0 per TI;
+  **assumption:** they are ignored (masked). A write with a single data byte
+  changes nothing (the register needs both bytes).
+* A read message returns the pointed register MSB first; bytes past the second
+  repeat MSB, LSB (**assumption**; TI says the master stops after the LSB).
+* Conversion register: 0 until the first conversion completes, then the last
+  completed result. Codes are round-to-nearest (**assumption**, TI leaves it
+  open), clipped to 0x7FFF / 0x8000. Inputs are limited to 0..``vdd_v``; an input
+  not in ``inputs`` reads 0 V.
+* Single-shot (MODE 1): writing OS = 1 while idle starts a conversion; OS reads
+  0 until it completes 1/DR later on the clock, then 1. Without a clock it
+  completes at once.
+* Continuous (MODE 0): conversions run back to back every 1/DR on the clock;
+  a config write lets the one in progress finish with the old settings. OS
+  reads 0 in continuous mode (**assumption**: a conversion is always in
+  progress). Without a clock every Conversion read triggers a fresh conversion.
+* The input is sampled at the end of each conversion.
+* General call ``0x06`` (write to address 0x00) resets the registers and powers down.
+"""
+
+from __future__ import annotations
+
+import threading
+from collections.abc import Callable
+from typing import Any
+
+from emulators.i2c import I2cDevice
+from firmware_bridge.protocols import ads1115 as ads
+
+__all__ = ["Ads1115Emulator"]
+
+InputSource = float | Callable[[], float]
+
+
+class Ads1115Emulator(I2cDevice):
+    def __init__(self, inputs: dict[int, InputSource] | None = None, *, clock: Any = None,
+                 vdd_v: float = 5.0) -> None:
+        super().__init__()
+        self.inputs: dict[int, InputSource] = dict(inputs or {})
+        for channel in self.inputs:
+            if channel not in (0, 1, 2, 3):
+                raise ValueError(f"input channel must be 0..3 (AIN0..AIN3), got {channel!r}")
+        self.clock = clock
+        self.vdd_v = vdd_v
+        self._lock = threading.RLock()
+        self.conversions = 0
+        self._timer: Any = None
+        self._reset()
+
+    # -- state -----------------------------------------------------------------------
+    def _reset(self) -> None:
+        with self._lock:
+            if self._timer is not None:
+                self._timer.cancel()
+            self._timer = None
+            self._regs = dict(ads.RESET_VALUES)
+            self._pointer = ads.PTR_CONVERSION
+            self._busy = False  # single-shot conversion in progress
+
+    @property
+    def config(self) -> ads.Config:
+        return ads.Config.decode(self._regs[ads.PTR_CONFIG])
+
+    def register(self, pointer: int) -> int:
+        """Raw 16-bit value as a read would return it (for tests)."""
+        with self._lock:
+            return self._read_register(pointer & 3)
+
+    def close(self) -> None:
+        with self._lock:
+            if self._timer is not None:
+                self._timer.cancel()
+                self._timer = None
+
+    def input_v(self, channel: int | None) -> float:
+        if channel is None:
+            return 0.0
+        source = self.inputs.get(channel, 0.0)
+        value = float(source() if callable(source) else source)
+        return min(max(value, 0.0), self.vdd_v)
+
+    def _convert(self, cfg: ads.Config) -> None:
+        pos, neg = ads.MUX_INPUTS[cfg.mux]
+        volts = self.input_v(pos) - self.input_v(neg)
+        self._regs[ads.PTR_CONVERSION] = ads.volts_to_code(volts, cfg.full_scale_v) & 0xFFFF
+        self.conversions += 1
+
+    # -- timing ------------------------------------------------------------------------
+    def _start_single_shot(self, cfg: ads.Config) -> None:
+        if self.clock is None:
+            self._convert(cfg)
+            return
+        self._busy = True
+
+        def done() -> None:
+            with self._lock:
+                self._timer = None
+                self._convert(cfg)
+                self._busy = False
+
+        self._timer = self.clock.call_at(self.clock.now() + cfg.conversion_time_s, done)
+
+    def _schedule_continuous(self) -> None:
+        if self.clock is None or self._timer is not None:
+            return
+        cfg = self.config  # settings captured at the start of this conversion
+
+        def done() -> None:
+            with self._lock:
+                self._timer = None
+                self._convert(cfg)
+                if self.config.continuous:
+                    self._schedule_continuous()
+
+        self._timer = self.clock.call_at(self.clock.now() + cfg.conversion_time_s, done)
+
+    # -- registers ----------------------------------------------------------------------
+    def _read_register(self, pointer: int) -> int:
+        if pointer == ads.PTR_CONFIG:
+            cfg = self._regs[ads.PTR_CONFIG] & 0x7FFF
+            idle = not self._busy and not self.config.continuous
+            return cfg | (0x8000 if idle else 0)
+        if pointer == ads.PTR_CONVERSION and self.clock is None and self.config.continuous:
+            self._convert(self.config)
+        return self._regs[pointer]
+
+    def _write_register(self, pointer: int, value: int) -> None:
+        if pointer == ads.PTR_CONVERSION:
+            return  # read-only
+        if pointer != ads.PTR_CONFIG:
+            self._regs[pointer] = value
+            return
+        was_busy = self._busy
+        self._regs[ads.PTR_CONFIG] = value & 0x7FFF  # OS is a command bit, not stored
+        cfg = ads.Config.decode(value)
+        if cfg.continuous:
+            self._schedule_continuous()
+        elif cfg.os == 1 and not was_busy:
+            if self._timer is not None:  # leaving continuous mode: drop the pending conversion
+                self._timer.cancel()
+                self._timer = None
+            self._start_single_shot(cfg)
+
+    # -- I2C hooks -------------------------------------------------------------------------
+    def write(self, data: bytes) -> None:
+        if not data:
+            return
+        with self._lock:
+            self._pointer = data[0] & 0b11
+            if len(data) >= 3:
+                self._write_register(self._pointer, (data[1] << 8) | data[2])
+
+    def read(self, n: int) -> bytes:
+        with self._lock:
+            value = self._read_register(self._pointer)
+            pair = value.to_bytes(2, "big")
+            return bytes(pair[i % 2] for i in range(n))
+
+    def general_call(self, data: bytes) -> None:
+        if data[:1] == bytes([ads.GENERAL_CALL_RESET]):
+            self._reset()
