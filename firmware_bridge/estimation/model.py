@@ -1,0 +1,191 @@
+"""Linearised error model of one step: F, Q, H1, H2 and the measurement noises.
+
+Pure functions of the corrected increments (:class:`nav.Increments`). Notation:
+``sR, sL`` corrected wheel increments, ``dS = (sR + sL)/2``, ``B`` = B_hat,
+``a`` the midpoint heading, ``c = cos a``, ``s = sin a``, ``dpsi`` the corrected
+gyro increment, ``dt`` the step. Error state order: see ``state.py``.
+
+Odometry heading (kind 0), midpoint integration. To first order the corrected
+increments carry the residuals ``d(sR) = deps_R*sR``, ``d(sL) = deps_L*sL``,
+``d(dth) = (deps_R*sR - deps_L*sL)/B + (sR - sL)*db/B^2`` (1/B_hat = 1/(B - db)),
+and the midpoint angle carries ``dtheta + d(dth)/2``; hence::
+
+    dx'  = dx + d(dS)*c - dS*s*(dtheta + d(dth)/2)
+    dy'  = dy + d(dS)*s + dS*c*(dtheta + d(dth)/2)
+    dth' = dtheta + d(dth)
+    dthG'= dthG + deps_G*dpsi + dbias_G*dt
+
+    F = I +
+        row 0: col 2 -dS*s,  col 3 sR*c/2 - dS*s*sR/(2B),  col 4 sL*c/2 + dS*s*sL/(2B),
+               col 5 -dS*s*(sR-sL)/(2B^2)
+        row 1: col 2  dS*c,  col 3 sR*s/2 + dS*c*sR/(2B),  col 4 sL*s/2 - dS*c*sL/(2B),
+               col 5  dS*c*(sR-sL)/(2B^2)
+        row 2: col 3 sR/B,   col 4 -sL/B,   col 5 (sR-sL)/B^2
+        row 6: col 7 dpsi,   col 8 dt
+
+Gyro missing (kind 1): theta_G follows odometry, so row 6 copies row 2's
+parameter entries (cols 3, 4, 5) instead of (7, 8).
+
+Gyro heading (kind 2, gyrodometry): ``d(dth) = deps_G*dpsi + dbias_G*dt``::
+
+        row 0: col 2 -dS*s, col 3 sR*c/2, col 4 sL*c/2, col 7 -dS*s*dpsi/2, col 8 -dS*s*dt/2
+        row 1: col 2  dS*c, col 3 sR*s/2, col 4 sL*s/2, col 7  dS*c*dpsi/2, col 8  dS*c*dt/2
+        row 2: col 7 dpsi, col 8 dt;   row 6: col 7 dpsi, col 8 dt
+
+Process noise ``Q = G diag(vR, vL, vg) G^T + diag(q_params)*dt`` with three
+noise inputs: wheel increment noises (var ``k_e*|s_i|``) and the gyro angle
+noise (var ``arw^2*dt``). G's columns are the derivatives of the error with
+respect to each noise (for a wheel, F's column 3/4 divided by s_i).
+
+Measurement A (odometry vs gyro, same interval)::
+
+    z1 = dth_O - dpsi,  H1 = [0, 0, 0, sR/B, -sL/B, (sR-sL)/B^2, 0, -dpsi, -dt]
+    R1 = k_e*(|sR| + |sL|)/B^2 + arw^2*dt
+
+Measurement B (fused heading vs compass)::
+
+    z2 = wrap(theta_hat - theta_C),  H2 = e_2,
+    R2 = sigma_C^2 * max(1, 2*tau/dt)      (correlated error, see noise.py)
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .nav import KIND_GYRO_HEADING, KIND_ODOMETRY, KIND_ODOMETRY_NO_GYRO, Increments
+from .noise import NoiseConfig
+from .state import N_STATES
+
+__all__ = ["F_PATTERN", "G_PATTERN", "PARAM_ROWS", "transition_entries", "noise_entries",
+           "noise_variances", "transition_matrix", "noise_matrix", "process_noise",
+           "h_update_a", "z_update_a", "r_update_a", "h_update_b", "r_update_b"]
+
+#: (row, col) of F's non-identity entries, per kind, in the order transition_entries returns them
+F_PATTERN: dict[int, tuple[tuple[int, int], ...]] = {
+    KIND_ODOMETRY: ((0, 2), (0, 3), (0, 4), (0, 5), (1, 2), (1, 3), (1, 4), (1, 5),
+                    (2, 3), (2, 4), (2, 5), (6, 7), (6, 8)),
+    KIND_ODOMETRY_NO_GYRO: ((0, 2), (0, 3), (0, 4), (0, 5), (1, 2), (1, 3), (1, 4), (1, 5),
+                            (2, 3), (2, 4), (2, 5), (6, 3), (6, 4), (6, 5)),
+    KIND_GYRO_HEADING: ((0, 2), (0, 3), (0, 4), (0, 7), (0, 8), (1, 2), (1, 3), (1, 4), (1, 7), (1, 8),
+                        (2, 7), (2, 8), (6, 7), (6, 8)),
+}
+#: (row, noise input) of G's entries; noise inputs 0 = right wheel, 1 = left wheel, 2 = gyro
+G_PATTERN: dict[int, tuple[tuple[int, int], ...]] = {
+    KIND_ODOMETRY: ((0, 0), (0, 1), (1, 0), (1, 1), (2, 0), (2, 1), (6, 2)),
+    KIND_ODOMETRY_NO_GYRO: ((0, 0), (0, 1), (1, 0), (1, 1), (2, 0), (2, 1), (6, 0), (6, 1)),
+    KIND_GYRO_HEADING: ((0, 0), (0, 1), (1, 0), (1, 1), (0, 2), (1, 2), (2, 2), (6, 2)),
+}
+#: rows of the five calibration parameters (random walks)
+PARAM_ROWS = (3, 4, 5, 7, 8)
+
+
+def transition_entries(inc: Increments) -> tuple[float, ...]:
+    """F's non-identity entries in ``F_PATTERN[inc.kind]`` order (see module docstring)."""
+    sr, sl, ds, b = inc.ds_r_m, inc.ds_l_m, inc.ds_m, inc.wheelbase_m
+    c = math.cos(inc.heading_mid_rad)
+    s = math.sin(inc.heading_mid_rad)
+    dsc = ds * c
+    dss = ds * s
+    if inc.kind == KIND_GYRO_HEADING:
+        hp = 0.5 * inc.dpsi_rad
+        ht = 0.5 * inc.dt_s
+        return (-dss, 0.5 * sr * c, 0.5 * sl * c, -dss * hp, -dss * ht,
+                dsc, 0.5 * sr * s, 0.5 * sl * s, dsc * hp, dsc * ht,
+                inc.dpsi_rad, inc.dt_s, inc.dpsi_rad, inc.dt_s)
+    half_b = 0.5 / b
+    r3 = sr / b
+    r4 = -sl / b
+    r5 = (sr - sl) / (b * b)
+    head = (-dss, 0.5 * sr * c - dss * sr * half_b, 0.5 * sl * c + dss * sl * half_b, -0.5 * dss * r5,
+            dsc, 0.5 * sr * s + dsc * sr * half_b, 0.5 * sl * s - dsc * sl * half_b, 0.5 * dsc * r5,
+            r3, r4, r5)
+    if inc.kind == KIND_ODOMETRY_NO_GYRO:
+        return head + (r3, r4, r5)
+    return head + (inc.dpsi_rad, inc.dt_s)
+
+
+def noise_entries(inc: Increments) -> tuple[float, ...]:
+    """G's entries (unit noise inputs) in ``G_PATTERN[inc.kind]`` order."""
+    c = math.cos(inc.heading_mid_rad)
+    s = math.sin(inc.heading_mid_rad)
+    if inc.kind == KIND_GYRO_HEADING:
+        ds = inc.ds_m
+        return (0.5 * c, 0.5 * c, 0.5 * s, 0.5 * s, -0.5 * ds * s, 0.5 * ds * c, 1.0, 1.0)
+    inv_b = 1.0 / inc.wheelbase_m
+    k = 0.5 * inc.ds_m * inv_b
+    head = (0.5 * c - k * s, 0.5 * c + k * s, 0.5 * s + k * c, 0.5 * s - k * c, inv_b, -inv_b)
+    if inc.kind == KIND_ODOMETRY_NO_GYRO:
+        return head + (inv_b, -inv_b)
+    return head + (1.0,)
+
+
+def noise_variances(inc: Increments, noise: NoiseConfig) -> tuple[float, float, float]:
+    """Variances of the three noise inputs over this step: (right wheel, left wheel, gyro)."""
+    vg = 0.0 if inc.kind == KIND_ODOMETRY_NO_GYRO else noise.gyro_arw_rad_per_rtsec ** 2 * inc.dt_s
+    return (noise.encoder_var_m2_per_m * abs(inc.ds_r_m), noise.encoder_var_m2_per_m * abs(inc.ds_l_m), vg)
+
+
+def transition_matrix(inc: Increments) -> np.ndarray:
+    """Dense 9x9 F of this step."""
+    f = np.eye(N_STATES)
+    for (r, c), v in zip(F_PATTERN[inc.kind], transition_entries(inc)):
+        f[r, c] = v
+    return f
+
+
+def noise_matrix(inc: Increments) -> np.ndarray:
+    """Dense 9x3 G of this step."""
+    g = np.zeros((N_STATES, 3))
+    for (r, c), v in zip(G_PATTERN[inc.kind], noise_entries(inc)):
+        g[r, c] = v
+    return g
+
+
+def process_noise(inc: Increments, noise: NoiseConfig) -> np.ndarray:
+    """Dense 9x9 Q = G diag(v) G^T + parameter random walks * dt."""
+    g = noise_matrix(inc)
+    q = g @ np.diag(noise_variances(inc, noise)) @ g.T
+    for r, rate in zip(PARAM_ROWS, noise.parameter_rw_var_per_s()):
+        q[r, r] += rate * inc.dt_s
+    return q
+
+
+def h_update_a(inc: Increments) -> np.ndarray:
+    """H1 as a 9-vector."""
+    b = inc.wheelbase_m
+    h = np.zeros(N_STATES)
+    h[3] = inc.ds_r_m / b
+    h[4] = -inc.ds_l_m / b
+    h[5] = (inc.ds_r_m - inc.ds_l_m) / (b * b)
+    h[7] = -inc.dpsi_rad
+    h[8] = -inc.dt_s
+    return h
+
+
+def z_update_a(inc: Increments) -> float:
+    """z1 = dth_O - dpsi (rad)."""
+    return inc.dtheta_odo_rad - inc.dpsi_rad
+
+
+def r_update_a(inc: Increments, noise: NoiseConfig) -> float:
+    """R1: odometry rotation increment noise plus gyro increment noise (rad^2)."""
+    b = inc.wheelbase_m
+    return (noise.encoder_var_m2_per_m * (abs(inc.ds_r_m) + abs(inc.ds_l_m)) / (b * b)
+            + noise.gyro_arw_rad_per_rtsec ** 2 * inc.dt_s)
+
+
+def h_update_b() -> np.ndarray:
+    """H2 = e_2 as a 9-vector."""
+    h = np.zeros(N_STATES)
+    h[2] = 1.0
+    return h
+
+
+def r_update_b(noise: NoiseConfig, dt_s: float) -> float:
+    """R2 (rad^2): the compass variance inflated for its correlation time."""
+    inflation = 1.0
+    if dt_s > 0.0:
+        inflation = max(1.0, 2.0 * noise.compass_correlation_time_s / dt_s)
+    return noise.compass_var_rad2 * inflation
