@@ -21,7 +21,7 @@ from typing import Any
 from firmware_bridge.errors import BusError, PortNotFound, TransportError, UnknownBackend
 from firmware_bridge.transport.registry import TransportUrl
 
-__all__ = ["open_can_bus", "URL_OPTIONS"]
+__all__ = ["open_can_bus", "make_message", "URL_OPTIONS"]
 
 
 def _to_bool(text: str) -> bool:
@@ -93,3 +93,10 @@ def open_can_bus(parsed_url: TransportUrl, **opts: Any) -> Any:
             raise PortNotFound(f"no such CAN device ({exc})", port=port, errno=exc.errno) from exc
         # CanInterfaceNotImplementedError (missing driver library) is a CanError too.
         raise BusError(f"cannot open CAN channel: {exc}", port=port) from exc
+
+
+def make_message(arbitration_id: int, data: bytes, *, is_extended_id: bool = False) -> Any:
+    """A python-can ``Message`` (classic CAN) for the codec's encoders."""
+    import can
+
+    return can.Message(arbitration_id=arbitration_id, data=data, is_extended_id=is_extended_id)

@@ -1,0 +1,355 @@
+"""Where gyro samples come from: one contract, three backends.
+
+::
+
+    CRS03 --analog--> ADS1115 --I2C--------> I2cAdcGyroSource  (reads at a fixed rate)
+          --analog--> MCU ADC --CAN frame--> CanAdcGyroSource  (python-can Notifier or recv poll)
+          --analog--> P2OS A/D --GYROpac---> GyroPacSource     (fed by the Pioneer driver)
+                                                  |
+                                   GyroSample(t_s, rate_rad_s CCW, counts, counter, source)
+
+Every source timestamps a sample with ``clock.now()`` when it arrives, keeps
+the samples in a bounded queue (``poll()`` drains it; a full queue drops the
+oldest and counts it), calls its listeners with each sample, counts what went
+wrong in ``stats`` instead of raising, and reports ``stale`` when no good
+sample arrived within ``stale_after_s``.
+
+Counters: the I2C source numbers its *read attempts* (a failed read leaves a
+hole); the CAN source unwraps the node's rolling 8-bit counter (a missed frame
+leaves a hole of the right size); the GYROpac source numbers the samples it
+received and counts holes in the driver's packet counter.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+from collections import deque
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from typing import Any, Protocol, runtime_checkable
+
+from firmware_bridge.devices.crs03 import Crs03Model
+from firmware_bridge.devices.samples import GyroSample
+from firmware_bridge.errors import BridgeError, DecodeError
+from firmware_bridge.protocols.can_frames import GYRO_ADC_ID, decode_gyro_frame
+
+__all__ = ["GyroSource", "GyroSourceStats", "I2cAdcGyroSource", "CanAdcGyroSource", "GyroPacSource"]
+
+log = logging.getLogger(__name__)
+
+Listener = Callable[[GyroSample], None]
+
+
+@dataclass
+class GyroSourceStats:
+    """What a source saw, good and bad (all counts since start)."""
+
+    samples: int = 0          # delivered GyroSamples
+    saturated: int = 0        # delivered samples flagged saturated
+    read_errors: int = 0      # I2C/CAN bus errors, skipped
+    corrupt_frames: int = 0   # wrong DLC, remote/error frames, undecodable payloads, skipped
+    unknown_frames: int = 0   # frames with another id on the same bus, skipped
+    stale_frames: int = 0     # frames the node flagged stale, skipped
+    duplicates: int = 0       # a counter seen twice in a row, skipped
+    counter_gaps: int = 0     # holes in the source's counter
+    missed_samples: int = 0   # samples lost in those holes
+    queue_overflows: int = 0  # samples dropped because nobody polled
+    last_error: str | None = None
+
+
+@runtime_checkable
+class GyroSource(Protocol):
+    """The contract every gyro sample source meets."""
+
+    name: str
+    stats: GyroSourceStats
+
+    def poll(self) -> list[GyroSample]:
+        """Samples that arrived since the last call, oldest first."""
+
+    def add_listener(self, listener: Listener) -> None:
+        """Call ``listener(sample)`` for every sample as it arrives."""
+
+    @property
+    def stale(self) -> bool:
+        """True when no good sample arrived within ``stale_after_s`` (or none yet)."""
+
+    def close(self) -> None: ...
+
+
+class _SampleQueue:
+    """Bounded queue + listeners + staleness, shared by the three backends."""
+
+    name = "gyro"
+
+    def __init__(self, model: Crs03Model, clock: Any, *, stale_after_s: float, max_queue: int) -> None:
+        if not stale_after_s > 0:
+            raise ValueError(f"stale_after_s must be > 0, got {stale_after_s}")
+        if max_queue < 1:
+            raise ValueError(f"max_queue must be >= 1, got {max_queue}")
+        self.model = model
+        self.clock = clock
+        self.stale_after_s = float(stale_after_s)
+        self.stats = GyroSourceStats()
+        self.condition = threading.Condition()
+        self._queue: deque[GyroSample] = deque()
+        self._max_queue = max_queue
+        self._listeners: list[Listener] = []
+        self.last_sample: GyroSample | None = None
+
+    def add_listener(self, listener: Listener) -> None:
+        self._listeners.append(listener)
+
+    def _deliver(self, t_s: float, counts: int, counter: int, *, saturated: bool = False,
+                 temperature_c: float | None = None) -> GyroSample:
+        reading = self.model.convert(counts)
+        sample = GyroSample(t_s=t_s, rate_rad_s=reading.rate_rad_s, counts=counts, counter=counter,
+                            source=self.name, saturated=saturated or reading.saturated,
+                            temperature_c=temperature_c)
+        with self.condition:
+            if len(self._queue) >= self._max_queue:
+                self._queue.popleft()
+                self.stats.queue_overflows += 1
+            self._queue.append(sample)
+            self.stats.samples += 1
+            self.stats.saturated += sample.saturated
+            self.last_sample = sample
+            self.condition.notify_all()
+        for listener in self._listeners:
+            try:
+                listener(sample)
+            except Exception as exc:  # a consumer's bug must not stop the source
+                self.stats.last_error = f"listener failed: {exc!r}"
+                log.exception("gyro listener %r failed", listener)
+        return sample
+
+    def poll(self) -> list[GyroSample]:
+        with self.condition:
+            out = list(self._queue)
+            self._queue.clear()
+        return out
+
+    def wait(self, timeout_s: float | None) -> bool:
+        """Wait (on the source's clock) until at least one sample is queued."""
+        return bool(self.clock.wait_for(lambda: bool(self._queue), timeout_s, self.condition))
+
+    @property
+    def stale(self) -> bool:
+        last = self.last_sample
+        return last is None or self.clock.now() - last.t_s > self.stale_after_s
+
+    def _error(self, field: str, exc: BaseException) -> None:
+        setattr(self.stats, field, getattr(self.stats, field) + 1)
+        self.stats.last_error = f"{type(exc).__name__}: {exc}"
+
+    def close(self) -> None:
+        pass
+
+
+class I2cAdcGyroSource(_SampleQueue):
+    """Reads an ADS1115 driver's conversion register every ``1/rate_hz`` seconds on the clock.
+
+    The driver must already be configured (e.g. continuous, AIN0, +/-6.144 V,
+    860 SPS) and provide ``read_conversion_raw() -> int``. A read that raises a
+    bus error is counted in ``stats.read_errors`` and skipped.
+    """
+
+    name = "i2c-adc"
+
+    def __init__(self, ads1115_driver: Any, model: Crs03Model, clock: Any, *, rate_hz: float = 100.0,
+                 stale_after_s: float | None = None, max_queue: int = 1024, start: bool = True) -> None:
+        if not rate_hz > 0:
+            raise ValueError(f"rate_hz must be > 0, got {rate_hz}")
+        super().__init__(model, clock, stale_after_s=stale_after_s or 5.0 / rate_hz, max_queue=max_queue)
+        self.driver = ads1115_driver
+        self.period_s = 1.0 / rate_hz
+        self.reads = 0
+        self._timer = None
+        if start:
+            self.start()
+
+    def start(self) -> None:
+        if self._timer is None:
+            self._timer = self.clock.call_every(self.period_s, self.read_once)
+
+    def read_once(self) -> GyroSample | None:
+        """One read of the conversion register (also what the timer calls)."""
+        self.reads += 1
+        try:
+            counts = int(self.driver.read_conversion_raw())
+        except (BridgeError, OSError) as exc:
+            self._error("read_errors", exc)
+            return None
+        return self._deliver(self.clock.now(), counts, self.reads)
+
+    def close(self) -> None:
+        if self._timer is not None:
+            self._timer.cancel()
+            self._timer = None
+
+
+class CanAdcGyroSource(_SampleQueue):
+    """GYRO_ADC frames from a python-can bus, through python-can's own machinery.
+
+    * ``mode="notifier"`` (real time): a ``can.Notifier`` thread hands each frame
+      to a ``can.Listener`` subclass; ``close()`` stops the notifier.
+    * ``mode="poll"`` (lockstep on a SimClock): ``pump()`` drains ``bus.recv(0)``;
+      it runs on every ``poll()``, and every ``pump_period_s`` on the clock if
+      given (use the node's period, scheduled after the node, for exact stamps).
+
+    The bus belongs to the caller (it is not shut down by ``close()``).
+    """
+
+    name = "can-adc"
+
+    def __init__(self, bus: Any, model: Crs03Model, clock: Any, *, mode: str = "poll",
+                 pump_period_s: float | None = None, stale_after_s: float = 0.05, max_queue: int = 1024,
+                 frame_id: int = GYRO_ADC_ID) -> None:
+        if mode not in ("poll", "notifier"):
+            raise ValueError(f"mode must be 'poll' or 'notifier', got {mode!r}")
+        super().__init__(model, clock, stale_after_s=stale_after_s, max_queue=max_queue)
+        self.bus = bus
+        self.mode = mode
+        self.frame_id = frame_id
+        self._last_raw: int | None = None  # last 8-bit counter seen
+        self._counter = 0                  # unwrapped counter
+        self._lock = threading.Lock()
+        self._timer = None
+        self._notifier = None
+        if mode == "notifier":
+            import can
+
+            source = self
+
+            class _GyroListener(can.Listener):
+                def on_message_received(self, msg: can.Message) -> None:
+                    source.handle_message(msg)
+
+                def on_error(self, exc: Exception) -> None:
+                    source._error("read_errors", exc)
+
+            self._notifier = can.Notifier(bus, [_GyroListener()], timeout=0.05)
+        elif pump_period_s is not None:
+            self._timer = clock.call_every(pump_period_s, self.pump)
+
+    def pump(self) -> int:
+        """Drain every frame waiting on the bus; returns how many were read."""
+        import can
+
+        n = 0
+        while True:
+            try:
+                msg = self.bus.recv(timeout=0.0)
+            except (can.CanError, OSError) as exc:
+                self._error("read_errors", exc)
+                return n
+            if msg is None:
+                return n
+            self.handle_message(msg)
+            n += 1
+
+    def poll(self) -> list[GyroSample]:
+        if self.mode == "poll":
+            self.pump()
+        return super().poll()
+
+    def handle_message(self, msg: Any) -> GyroSample | None:
+        """Decode one frame; anything wrong is counted and skipped, never raised."""
+        with self._lock:
+            now = self.clock.now()
+            try:
+                counter, counts, temp_c, flags = decode_gyro_frame(msg)
+            except DecodeError as exc:
+                foreign = (getattr(msg, "arbitration_id", None) != self.frame_id
+                           or getattr(msg, "is_extended_id", False))
+                self._error("unknown_frames" if foreign else "corrupt_frames", exc)
+                return None
+            if self._last_raw is None:
+                self._counter = counter
+            else:
+                step = (counter - self._last_raw) % 256
+                if step == 0:
+                    self.stats.duplicates += 1
+                    return None
+                if step > 1:
+                    self.stats.counter_gaps += 1
+                    self.stats.missed_samples += step - 1
+                self._counter += step
+            self._last_raw = counter
+            if flags.stale:
+                self.stats.stale_frames += 1
+                return None
+            return self._deliver(now, counts, self._counter, saturated=flags.saturated, temperature_c=temp_c)
+
+    def close(self) -> None:
+        if self._timer is not None:
+            self._timer.cancel()
+            self._timer = None
+        if self._notifier is not None:
+            self._notifier.stop(timeout=2.0)
+            self._notifier = None
+
+
+def _as_list(value: Any) -> list[Any]:
+    if isinstance(value, Sequence) and not isinstance(value, str | bytes):
+        return list(value)
+    return [value]
+
+
+class GyroPacSource(_SampleQueue):
+    """Samples from P2OS GYROpacs (0x98), fed one ``GyroPacReading`` at a time.
+
+    A GYROpac holds the samples P2OS took since the previous one (one SIP cycle)::
+
+        |<------------- sip_cycle_s ------------->|
+        prev GYROpac    s0      s1      s2      s3 = this GYROpac's arrival t_s
+
+    so sample k of n gets ``t_s - (n-1-k) * sip_cycle_s / n``: the newest at
+    the arrival time, the others evenly spaced back through the cycle.
+    ``reading.counts`` (and ``temperature_raw``) may be one value or a sequence.
+    Holes in ``reading.counter`` are counted as ``counter_gaps``.
+    """
+
+    name = "gyropac"
+
+    def __init__(self, model: Crs03Model, clock: Any, *, sip_cycle_s: float = 0.1,
+                 stale_after_s: float | None = None,
+                 temperature_c_from_raw: Callable[[int], float] | None = None, max_queue: int = 1024) -> None:
+        if not sip_cycle_s > 0:
+            raise ValueError(f"sip_cycle_s must be > 0, got {sip_cycle_s}")
+        super().__init__(model, clock, stale_after_s=stale_after_s or 3.0 * sip_cycle_s, max_queue=max_queue)
+        self.sip_cycle_s = float(sip_cycle_s)
+        self._temp = temperature_c_from_raw
+        self._last_packet: int | None = None
+        self._sample_index = 0
+
+    def add_reading(self, reading: Any) -> list[GyroSample]:
+        """Turn one GYROpac reading into samples; malformed readings are counted, not raised."""
+        try:
+            counts_list = [int(c) for c in _as_list(reading.counts)]
+            temps = _as_list(getattr(reading, "temperature_raw", None))
+            t_arrival = getattr(reading, "t_s", None)
+            t_arrival = self.clock.now() if t_arrival is None else float(t_arrival)
+            packet = getattr(reading, "counter", None)
+        except (AttributeError, TypeError, ValueError) as exc:
+            self._error("corrupt_frames", exc)
+            return []
+        if packet is not None:
+            if self._last_packet is not None:
+                step = int(packet) - self._last_packet
+                if step == 0:
+                    self.stats.duplicates += 1
+                    return []
+                if step > 1:
+                    self.stats.counter_gaps += 1
+            self._last_packet = int(packet)
+        n = len(counts_list)
+        out = []
+        for k, counts in enumerate(counts_list):
+            raw_t = temps[k] if k < len(temps) else temps[-1] if temps else None
+            temp_c = self._temp(int(raw_t)) if (self._temp is not None and raw_t is not None) else None
+            self._sample_index += 1
+            t_s = t_arrival - (n - 1 - k) * self.sip_cycle_s / n
+            out.append(self._deliver(t_s, counts, self._sample_index, temperature_c=temp_c))
+        return out
