@@ -80,7 +80,8 @@ class Cmps03Compass:
         self.calibration_points = 0
         self._counter = 0
         self._consecutive_failures = 0
-        self._next_due_s = clock.now()
+        self._period_ns = int(round(period_s * 1e9))
+        self._next_due_ns = clock.now_ns()
 
     # -- helpers -------------------------------------------------------------------
     @property
@@ -128,25 +129,27 @@ class Cmps03Compass:
 
     def poll(self) -> CompassSample | None:
         """One scheduled attempt; None when not due, backing off, or the read was rejected."""
-        now = self.clock.now()
-        if now < self._next_due_s:
+        now_ns = self.clock.now_ns()
+        if now_ns < self._next_due_ns:
             return None
+        outcome: CompassSample | str = "bus_error"
         for attempt in range(self.retries + 1):
             outcome = self._read_once()
             if isinstance(outcome, CompassSample):
                 self._consecutive_failures = 0
-                self._next_due_s = max(self._next_due_s + self.period_s, now)
-                if self._next_due_s <= now:
-                    self._next_due_s = now + self.period_s
+                # absolute deadlines; after falling behind, restart from now (skip, never burst)
+                self._next_due_ns += self._period_ns
+                if self._next_due_ns <= now_ns:
+                    self._next_due_ns = now_ns + self._period_ns
                 return outcome
             if outcome == "out_of_range" or attempt == self.retries:
                 break
         if outcome in ("out_of_range", "torn_read", "bad_data"):
-            self._next_due_s = now + self.period_s
+            self._next_due_ns = now_ns + self._period_ns
         else:
             self._consecutive_failures += 1
-            delay = min(self.backoff_s * 2 ** (self._consecutive_failures - 1), self.max_backoff_s)
-            self._next_due_s = now + max(delay, self.period_s)
+            delay_s = min(self.backoff_s * 2 ** (self._consecutive_failures - 1), self.max_backoff_s)
+            self._next_due_ns = now_ns + max(int(round(delay_s * 1e9)), self._period_ns)
         return None
 
     def _read_once(self) -> CompassSample | str:

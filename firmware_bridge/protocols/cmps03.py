@@ -128,13 +128,13 @@ def bearing_word_to_deg(word: int) -> float:
 
 
 def bearing_deg_to_word(bearing_deg: float) -> int:
-    """Round to 0.1 deg and wrap into 0..3599 (359.96 deg -> 0)."""
-    return int(round(bearing_deg * 10.0)) % 3600
+    """Round half up to 0.1 deg and wrap into 0..3599 (359.96 deg -> 0)."""
+    return math.floor(bearing_deg * 10.0 + 0.5) % 3600
 
 
 def bearing_deg_to_byte(bearing_deg: float) -> int:
-    """Round to 1/256 of a turn and wrap into 0..255."""
-    return int(round(bearing_deg * 256.0 / 360.0)) % 256
+    """Round half up to 1/256 of a turn and wrap into 0..255."""
+    return math.floor(bearing_deg * 256.0 / 360.0 + 0.5) % 256
 
 
 def bearing_byte_to_deg(value: int) -> float:
