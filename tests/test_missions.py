@@ -295,3 +295,57 @@ def test_registry_names_and_errors() -> None:
 def test_rectangle_segments_match_the_paper() -> None:
     segs = route_segments("rectangle")
     assert segs == [Straight(2.5), Turn(math.pi / 2), Straight(2.0), Turn(math.pi / 2)] * 2
+
+
+# -- integration: the real driver and the P2OS emulator on a shared World --------------
+@pytest.mark.slow
+@pytest.mark.parametrize("systematic_seed", [None, 3])
+def test_rectangle_through_pioneer_robot_and_emulator(systematic_seed: int | None) -> None:
+    pioneer = pytest.importorskip("firmware_bridge.devices.pioneer")
+    from emulators.pioneer import PioneerEmulator
+    from emulators.stream import StreamPair
+    from emulators.world import NonSystematicErrors, World, WorldParams
+
+    clock = SimClock()
+    if systematic_seed is None:
+        params = WorldParams()
+    else:  # Table 1 systematic errors, no random ones: the end point is deterministic
+        params = WorldParams.paper(systematic_seed, nonsystematic=NonSystematicErrors())
+    world = World(params, clock=clock)
+    pair = StreamPair(clock, "pioneer")
+    emulator = PioneerEmulator(clock, pair.device, world)
+    robot = pioneer.PioneerRobot(pair.host, clock)
+    try:
+        robot.connect(timeout_s=10.0)
+        mission = make_mission("rectangle")
+        mission.start(robot, clock.now())
+        state = {"done": False}
+
+        def tick() -> None:
+            robot.service()
+            if not state["done"]:
+                state["done"] = mission.update(clock.now(), robot.latest_status)
+
+        handle = clock.call_every(0.02, tick)
+        assert clock.run_until(lambda: state["done"], 200.0), f"stuck in segment {mission.segment_index}"
+        handle.cancel()
+        status = robot.latest_status
+        truth = world.truth_now()
+    finally:
+        robot.close()
+        emulator.close()
+        world.close()
+    # the loop closes on the controller's odometry ...
+    assert math.hypot(status.x_m, status.y_m) < 0.01
+    assert heading_error_deg(status.theta_rad) < 0.5
+    # ... so the truth is off by the odometry error: nothing without errors, tens of cm at most with Table 1
+    error_m = math.hypot(truth.x_m, truth.y_m)
+    if systematic_seed is None:
+        assert error_m < 0.01
+        assert heading_error_deg(truth.theta_rad) < 0.5
+    else:
+        assert 0.02 < error_m < 0.4
+        assert heading_error_deg(truth.theta_rad) > 1.0
+    # the truth went round the rectangle counter-clockwise (y grew on the second leg)
+    rows = world.truth.as_array()
+    assert rows[:, 2].max() > 1.8 and rows[:, 1].max() > 2.3
