@@ -80,13 +80,21 @@ class Crs03Emulator:
         self._rng = np.random.default_rng(seed)
         self.drift_rad_s = 0.0
         self.saturated = False
-        self.stuck = False
         self.missing = False
         self._stuck_v: float | None = None
         self._t_last = clock.now()
         self._x_deg_s = self._input_deg_s(noise=True)  # filter input held over the step
         self._y_deg_s = self._x_deg_s  # start settled
         self._timer = clock.call_every(self.period_s, self._step)
+
+    @property
+    def stuck(self) -> bool:
+        """Fault: the output freezes at the value it had when this was set."""
+        return self._stuck_v is not None
+
+    @stuck.setter
+    def stuck(self, value: bool) -> None:
+        self._stuck_v = self._live_voltage() if value else None
 
     # -- signal ---------------------------------------------------------------
     def _input_deg_s(self, *, noise: bool) -> float:
@@ -120,11 +128,8 @@ class Crs03Emulator:
         """Output voltage at ``clock.now()`` (ratiometric, clamped at +/-range and the rails)."""
         if self.missing:
             return 0.0
-        if self.stuck:
-            if self._stuck_v is None:
-                self._stuck_v = self._live_voltage()
+        if self._stuck_v is not None:
             return self._stuck_v
-        self._stuck_v = None
         return self._live_voltage()
 
     def _live_voltage(self) -> float:
