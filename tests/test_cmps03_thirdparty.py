@@ -60,11 +60,10 @@ def _exercise(truth: dict[str, float], emu: Cmps03Emulator) -> None:
 
 def test_unmodified_driver_on_emulated_smbus(monkeypatch):
     truth = {"deg": 345.0}
-    emu = Cmps03Emulator(bearing_deg=lambda: truth["deg"], deviation_amp_deg=2.0)
+    emu = Cmps03Emulator(bearing_deg=lambda: truth["deg"])
     bus = EmulatedSMBus(1)
     bus.attach(0x60, emu)
     monkeypatch.setattr(smbus2, "SMBus", lambda n=None, force=False: (bus.open(n), bus)[1])
-    emu.deviation_amp_deg = 0.0  # exact bearings for the first reads; calibration state still tracked
     _exercise(truth, emu)
 
 
