@@ -39,6 +39,7 @@ amplitude are this module's assumption (a calibrated CMPS03 indoors).
 from __future__ import annotations
 
 import math
+import threading
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -287,11 +288,15 @@ class World(DiffDriveBody):
     true wheelbase plus any bump in progress); slip is white in distance, so it
     has no rate: an emulator that needs the exact heading increment between two
     samples should difference :meth:`true_heading_rad` instead.
+
+    Stepping, commands and truth queries hold one re-entrant lock, so on a
+    RealClock a query from another thread never sees a half-done step.
     """
 
     def __init__(self, params: WorldParams | None = None, *, clock: Clock | None = None,
                  on_truth: Callable[[TruthSample], None] | None = None,
                  record_capacity: int = 72_000) -> None:
+        self._lock = threading.RLock()
         self.params = params if params is not None else WorldParams()
         sys_err = self.params.systematic
         t0_s = clock.now() if clock is not None else 0.0
@@ -331,8 +336,9 @@ class World(DiffDriveBody):
 
     # -- commands -------------------------------------------------------------------
     def set_wheel_speeds(self, left_m_s: float, right_m_s: float) -> None:
-        self.sync()
-        super().set_wheel_speeds(left_m_s, right_m_s)
+        with self._lock:
+            self.sync()
+            super().set_wheel_speeds(left_m_s, right_m_s)
 
     def bump(self, heading_kick_rad: float = 0.0, position_kick_m: float = 0.0, *,
              duration_s: float | None = None) -> None:
@@ -340,20 +346,22 @@ class World(DiffDriveBody):
         dur = self.params.nonsystematic.bump_duration_s if duration_s is None else duration_s
         if dur < 0:
             raise ValueError(f"duration_s must be >= 0, got {dur}")
-        self.sync()
-        self._start_bump(_Bump(self.t_s, dur, float(heading_kick_rad), float(position_kick_m)))
+        with self._lock:
+            self.sync()
+            self._start_bump(_Bump(self.t_s, dur, float(heading_kick_rad), float(position_kick_m)))
 
     # -- stepping -------------------------------------------------------------------
     def step_to(self, t_s: float) -> None:
         """Integrate up to ``t_s`` (never backwards), recording truth at each record instant crossed."""
         period = self.params.truth_record_period_s
-        while t_s > self.t_s:
-            next_record_s = self._t0_s + (self._record_k + 1) * period
-            t_end = min(t_s, next_record_s)
-            self._advance(t_end)
-            if t_end == next_record_s:
-                self._record_k += 1
-                self._record()
+        with self._lock:
+            while t_s > self.t_s:
+                next_record_s = self._t0_s + (self._record_k + 1) * period
+                t_end = min(t_s, next_record_s)
+                self._advance(t_end)
+                if t_end == next_record_s:
+                    self._record_k += 1
+                    self._record()
 
     def move_wheels(self, d_left_m: float, d_right_m: float,
                     slip_left_m: float = 0.0, slip_right_m: float = 0.0) -> None:
@@ -434,18 +442,21 @@ class World(DiffDriveBody):
 
     def true_yaw_rate_rad_s(self) -> float:
         """Instantaneous true yaw rate, CCW + (wheel speeds over the true wheelbase, plus bumps)."""
-        self.sync()
-        return self.yaw_rate_rad_s + self._bump_yaw_rate_rad_s()
+        with self._lock:
+            self.sync()
+            return self.yaw_rate_rad_s + self._bump_yaw_rate_rad_s()
 
     def true_heading_rad(self) -> float:
         """True heading, CCW from the map x axis, unwrapped (includes slip and bumps)."""
-        self.sync()
-        return self.theta_rad
+        with self._lock:
+            self.sync()
+            return self.theta_rad
 
     def true_bearing_deg(self) -> float:
         """True magnetic bearing, degrees clockwise from north, in [0, 360)."""
-        self.sync()
-        return wrap360(self.params.bearing_at_theta0_deg - math.degrees(self.theta_rad))
+        with self._lock:
+            self.sync()
+            return wrap360(self.params.bearing_at_theta0_deg - math.degrees(self.theta_rad))
 
     def compass_error_deg(self, true_bearing_deg: float) -> float:
         """The compass's systematic error at a true bearing (for the compass emulator)."""
@@ -462,6 +473,7 @@ class World(DiffDriveBody):
 
     def truth_now(self) -> TruthSample:
         """The true state at the clock's now (or at the last step without a clock)."""
-        self.sync()
-        return TruthSample(self.t_s, self.x_m, self.y_m, self.theta_rad, self.speed_m_s,
-                           self.yaw_rate_rad_s + self._bump_yaw_rate_rad_s())
+        with self._lock:
+            self.sync()
+            return TruthSample(self.t_s, self.x_m, self.y_m, self.theta_rad, self.speed_m_s,
+                               self.yaw_rate_rad_s + self._bump_yaw_rate_rad_s())

@@ -278,3 +278,34 @@ def test_bad_noise_params_are_value_errors() -> None:
         NonSystematicErrors(slip_var_m2_per_m=-1.0)
     with pytest.raises(ValueError, match="bump_rate_per_s"):
         NonSystematicErrors(bump_rate_per_s=math.nan)
+
+
+def test_record_runs_on_a_real_clock_thread() -> None:
+    import threading
+
+    from firmware_bridge.runtime.clock import RealClock
+
+    clock = RealClock()
+    enough = threading.Event()
+    samples = []
+    need = {"count": 1_000_000}
+
+    def on_truth(sample) -> None:
+        samples.append(sample)
+        if len(samples) >= need["count"]:
+            enough.set()
+
+    world = World(WorldParams(truth_record_period_s=0.01), clock=clock, on_truth=on_truth)
+    try:
+        world.set_wheel_speeds(0.5, 0.5)
+        need["count"] = len(samples) + 3  # records made after the speed change (callbacks hold the lock)
+        assert enough.wait(timeout=5.0)
+    finally:
+        world.close()
+        clock.close()
+    times = [s.t_s for s in samples]
+    assert times == sorted(times)
+    # records sit on a regular grid, and between the last two the robot moved 0.5 m/s x 0.01 s
+    assert np.allclose(np.diff(times), 0.01)
+    assert samples[-1].v_m_s == 0.5
+    assert samples[-1].x_m - samples[-2].x_m == pytest.approx(0.005, abs=1e-9)
