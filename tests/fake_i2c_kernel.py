@@ -36,7 +36,7 @@ import smbus2.smbus2 as _smb
 
 from emulators.i2c import EmulatedSMBus
 
-__all__ = ["FakeI2cKernel"]
+__all__ = ["FakeI2cKernel", "fake_i2c_kernel"]
 
 _DEV_RE = re.compile(r"^/dev/i2c-(\d+)$")
 _FIRST_FAKE_FD = 10_000  # far above anything the process really has open; never 0
@@ -228,3 +228,14 @@ class FakeI2cKernel:
                     got = next(results)
                     if got:
                         ctypes.memmove(m.buf, got, len(got))
+
+
+try:  # a ready-made fixture for test modules: ``from fake_i2c_kernel import fake_i2c_kernel``
+    import pytest
+
+    @pytest.fixture
+    def fake_i2c_kernel():
+        with FakeI2cKernel() as kernel:
+            yield kernel
+except ImportError:  # pragma: no cover - only without pytest
+    pass

@@ -159,6 +159,7 @@ def test_real_os_still_works_inside_the_fake(kernel, tmp_path):
 # -- EmulatedSMBus ------------------------------------------------------------------
 def test_emulated_bus_absent_address_is_eremoteio_like_linux():
     bus = EmulatedSMBus(bus=1)
+    assert isinstance(bus, I2cBus)  # the same contract as the real backend
     with pytest.raises(OSError) as info:
         bus.read_byte_data(0x60, 0)
     assert info.value.errno == errno.EREMOTEIO
