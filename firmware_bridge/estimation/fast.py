@@ -1,0 +1,97 @@
+"""The structure-exploiting covariance arithmetic of one IKF step.
+
+Prediction. ``F = I + E`` where E has a dozen entries in rows 0, 1, 2, 6, and
+``Q = G V G^T + diag(q)``. Both are folded into one product with a 9x17 matrix
+``M = [F | G*sqrt(V) | sqrt(q*dt)]`` and a block-diagonal 17x17 ``D``::
+
+        M = [ F (9x9) | wheel R, wheel L, gyro (9x3) | param noise (9x5) ]
+        D = [ P 0 ]
+            [ 0 I ]                P' = M D M^T = F P F^T + G V G^T + diag(q) dt
+
+``M`` lives in a work array: only the non-identity entries of F and the noise
+columns are written each step, through precomputed index arrays, so the step
+costs two small matrix products instead of building F and Q densely.
+
+Scalar update with a sparse row ``h`` (``h`` touches columns 3..8 for update A,
+only column 2 for update B)::
+
+        u = P h^T          s = h u + R          K = u / s
+        P' = (I - K h) P (I - K h)^T + R K K^T            (Joseph form)
+           = P - K u^T - u K^T + s K K^T                  (expanded: h P h^T + R = s)
+           = P - (t + t^T),   t = K (u - s K / 2)^T        (one outer product)
+
+``t + t^T`` is exactly symmetric, so P stays exactly symmetric.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .model import F_PATTERN, G_PATTERN, PARAM_ROWS
+from .state import N_STATES
+
+__all__ = ["Propagator", "scalar_update"]
+
+_N_NOISE = 3
+_N_COLS = N_STATES + _N_NOISE + len(PARAM_ROWS)
+
+
+class Propagator:
+    """Work arrays for ``P' = F P F^T + Q`` with F and Q given by their sparse entries."""
+
+    __slots__ = ("_templates", "_index", "_d", "_rates", "_dt_s")
+
+    def __init__(self, param_rw_var_per_s: tuple[float, ...]) -> None:
+        if len(param_rw_var_per_s) != len(PARAM_ROWS):
+            raise ValueError(f"need {len(PARAM_ROWS)} parameter random-walk rates")
+        self._rates = tuple(float(r) for r in param_rw_var_per_s)
+        self._templates: dict[int, np.ndarray] = {}
+        self._index: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        for kind, f_pat in F_PATTERN.items():
+            template = np.zeros((N_STATES, _N_COLS))
+            template[:, :N_STATES] = np.eye(N_STATES)
+            self._templates[kind] = template
+            rows = [r for r, _ in f_pat] + [r for r, _ in G_PATTERN[kind]]
+            cols = [c for _, c in f_pat] + [N_STATES + c for _, c in G_PATTERN[kind]]
+            self._index[kind] = (np.array(rows, dtype=np.intp), np.array(cols, dtype=np.intp))
+        self._d = np.zeros((_N_COLS, _N_COLS))
+        self._d[N_STATES:, N_STATES:] = np.eye(_N_COLS - N_STATES)
+        self._dt_s = math.nan
+
+    def _set_dt(self, dt_s: float) -> None:
+        for template in self._templates.values():
+            for k, (row, rate) in enumerate(zip(PARAM_ROWS, self._rates)):
+                template[row, N_STATES + _N_NOISE + k] = math.sqrt(rate * dt_s)
+        self._dt_s = dt_s
+
+    def predict(self, p: np.ndarray, kind: int, f_values: tuple[float, ...], g_values: tuple[float, ...],
+                noise_var: tuple[float, float, float]) -> np.ndarray:
+        """Return ``F P F^T + Q`` (a new array, exactly symmetric)."""
+        m = self._templates[kind].copy()
+        rows, cols = self._index[kind]
+        std = (math.sqrt(noise_var[0]), math.sqrt(noise_var[1]), math.sqrt(noise_var[2]))
+        g_cols = G_PATTERN[kind]
+        m[rows, cols] = f_values + tuple(v * std[c] for (_, c), v in zip(g_cols, g_values))
+        d = self._d
+        d[:N_STATES, :N_STATES] = p
+        out = (m @ d) @ m.T
+        out += out.T
+        out *= 0.5
+        return out
+
+    def set_dt(self, dt_s: float) -> None:
+        """Refresh the parameter-noise columns when the step length changes."""
+        if dt_s != self._dt_s:
+            self._set_dt(dt_s)
+
+
+def scalar_update(p: np.ndarray, u: np.ndarray, s: float, innovation: float) -> tuple[np.ndarray, np.ndarray]:
+    """Joseph-form scalar update from ``u = P h^T`` and ``s = h P h^T + R``.
+
+    Returns the updated covariance and the error-state estimate ``K * innovation``.
+    """
+    k = u / s
+    t = np.multiply.outer(k, u - (0.5 * s) * k)
+    return p - (t + t.T), k * innovation
