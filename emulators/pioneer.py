@@ -275,6 +275,11 @@ class PioneerEmulator:
                 self.stats["client_dropped"] += 1
                 log.info("%s: client stream dropped", self.name)
             self._end_session("client dropped")
+            if self.stream is not None:
+                try:
+                    self.stream.close()
+                except TransportError:
+                    pass
             self.stream = None
 
     def _end_session(self, reason: str) -> None:

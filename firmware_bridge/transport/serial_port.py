@@ -97,6 +97,14 @@ class SerialStream(ByteStream):
     def baudrate(self, value: int) -> None:
         self.serial.baudrate = value
 
+    def read_available(self, max_size: int = 65536) -> bytes:
+        """What can be read now. pyserial's ``socket://`` reports ``in_waiting`` as 0/1 only, so
+        read up to ``max_size`` with a zero timeout (pyserial returns what is there) instead."""
+        self._check_open()
+        if not self.in_waiting:
+            return b""
+        return self._read_internal(max_size, 0.0)
+
     def _hangup(self, exc: Exception) -> TransportClosed:
         return TransportClosed(f"port hung up ({exc})", port=self.port)
 
