@@ -162,7 +162,10 @@ def translate_bus_errno(exc: OSError, *, port: str, address: int | None) -> Tran
     code = exc.errno
     reason = exc.strerror or str(exc)
     if code in NO_DEVICE_ERRNOS:
-        return DeviceNotResponding(f"no device answered ({reason})", port=port, address=address, errno=code)
+        where = f"no device at 0x{address:02x} on {port}" if address is not None else f"no device on {port}"
+        exc_out = DeviceNotResponding(f"{where} ({reason})", port=None, errno=code)
+        exc_out.address, exc_out.port = address, port
+        return exc_out
     if code == _errno.ETIMEDOUT:
         return BusTimeout(f"bus timeout ({reason})", port=port, address=address, errno=code)
     if code == _errno.ENOENT:

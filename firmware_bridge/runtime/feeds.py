@@ -1,0 +1,120 @@
+"""Timestamped hand-over points between reader threads and the tick thread.
+
+Readers (one per device, on their own threads in real time, or clock events in
+lockstep) push samples in; the tick takes what it needs under a short lock and
+never does device I/O itself:
+
+* :class:`EncoderFeed` -- the encoder increments since the last tick, with the
+  interval they cover (arrival times of the two encoder samples);
+* :class:`GyroFeed` -- the gyro rotation integrated over exactly that interval;
+* :class:`CompassFeed` -- the newest compass reading if it is fresh and unused.
+
+Each feed knows its age, so the bridge can declare a sensor stale and run
+degraded (without update A or B) instead of dying.
+"""
+
+from __future__ import annotations
+
+import threading
+from collections import deque
+from dataclasses import dataclass
+from typing import Any
+
+from firmware_bridge.devices.samples import CompassSample, EncoderSample, GyroSample
+
+__all__ = ["OdometryIncrement", "EncoderFeed", "GyroFeed", "CompassFeed"]
+
+
+@dataclass(frozen=True, slots=True)
+class OdometryIncrement:
+    t0_s: float
+    t1_s: float
+    d_left_m: float
+    d_right_m: float
+    arrived_s: float  # arrival time of the newest sample (for end-to-end latency)
+    samples: int  # encoder packets consumed
+
+
+class EncoderFeed:
+    """Cumulative encoder samples in, increments out. Bounded: only the newest matters."""
+
+    def __init__(self, maxlen: int = 1024) -> None:
+        self._lock = threading.Lock()
+        self._pending: deque[EncoderSample] = deque(maxlen=maxlen)
+        self._last: EncoderSample | None = None
+        self.last_arrival_s: float | None = None
+        self.received = 0
+
+    def push(self, sample: EncoderSample) -> None:
+        with self._lock:
+            self._pending.append(sample)
+            self.last_arrival_s = sample.t_s
+            self.received += 1
+
+    def reset_reference(self) -> None:
+        """Forget the last sample (after a reconnect the robot's counters restart)."""
+        with self._lock:
+            self._last = None
+            self._pending.clear()
+
+    def take(self) -> OdometryIncrement | None:
+        """Increments since the previous take, or None if no new packet arrived."""
+        with self._lock:
+            if not self._pending:
+                return None
+            newest = self._pending[-1]
+            n = len(self._pending)
+            self._pending.clear()
+            prev, self._last = self._last, newest
+        if prev is None:
+            return None  # the first packet only sets the reference
+        return OdometryIncrement(prev.t_s, newest.t_s, newest.left_m - prev.left_m,
+                                 newest.right_m - prev.right_m, newest.t_s, n)
+
+
+class GyroFeed:
+    """Gyro samples in; the rotation over a given interval out (via the shared integrator)."""
+
+    def __init__(self, integrator: Any) -> None:
+        self._lock = threading.Lock()
+        self._integrator = integrator
+        self.last_arrival_s: float | None = None
+        self.received = 0
+        self.saturated = 0
+
+    def push(self, sample: GyroSample) -> None:
+        with self._lock:
+            self._integrator.add(sample.t_s, sample.rate_rad_s)
+            self.last_arrival_s = sample.t_s
+            self.received += 1
+            if sample.saturated:
+                self.saturated += 1
+
+    def integrate(self, t0_s: float, t1_s: float) -> Any:
+        with self._lock:
+            return self._integrator.integrate(t0_s, t1_s)
+
+
+class CompassFeed:
+    """The newest compass reading; each reading is handed to the filter once."""
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self._latest: CompassSample | None = None
+        self._used_counter: int | None = None
+        self.last_arrival_s: float | None = None
+        self.received = 0
+
+    def push(self, sample: CompassSample) -> None:
+        with self._lock:
+            self._latest = sample
+            self.last_arrival_s = sample.t_s
+            self.received += 1
+
+    def take_fresh(self, now_s: float, stale_after_s: float) -> CompassSample | None:
+        with self._lock:
+            s = self._latest
+            if s is None or s.counter == self._used_counter or now_s - s.t_s > stale_after_s:
+                return None
+            self._used_counter = s.counter
+            return s
