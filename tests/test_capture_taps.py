@@ -210,3 +210,31 @@ def test_can_tap_also_writes_python_can_logs(tmp_path, writer, sim_clock, suffix
     # the same capture time as the pcapng record (to python-can's float/ms resolution)
     t0 = SIM_EPOCH_NS / 1e9
     assert [round(m.timestamp - t0, 3) for m in back] == [0.0, 0.5, 1.0]
+
+
+def test_i2c_tap_maps_the_other_smbus_calls(writer):
+    class Recorder:
+        def __init__(self):
+            self.calls = []
+
+        def __getattr__(self, name):
+            def call(*args):
+                self.calls.append((name, *args))
+                return {"read_byte": 0x5A}.get(name)
+            return call
+
+    bus = Recorder()
+    tap = I2cTap(bus, writer, bus_number=2, name="i2c-aux")
+    assert tap.read_byte(0x21) == 0x5A
+    tap.write_byte(0x21, 0x07)
+    tap.write_word_data(0x21, 0x10, 0xBEEF)
+    tap.write_i2c_block_data(0x21, 0x20, [1, 2, 3])
+    tap.write_quick(0x22)
+    assert [c[0] for c in bus.calls] == ["read_byte", "write_byte", "write_word_data", "write_i2c_block_data",
+                                         "write_quick"]
+    recs = records(writer)
+    assert [(r.interface, r.payload.address, r.payload.is_read, r.payload.data.hex()) for r in recs] == [
+        ("i2c-aux", 0x21, True, "5a"), ("i2c-aux", 0x21, False, "07"),
+        ("i2c-aux", 0x21, False, "10efbe"),  # SMBus word: register, then low byte first
+        ("i2c-aux", 0x21, False, "20010203"), ("i2c-aux", 0x22, False, "")]
+    assert recs[0].raw[:6] == bytes.fromhex("02 00000001 43")  # bus 2, read flag, (0x21 << 1) | 1
