@@ -298,58 +298,116 @@ def _as_list(value: Any) -> list[Any]:
 
 
 class GyroPacSource(_SampleQueue):
-    """Samples from P2OS GYROpacs (0x98), fed one ``GyroPacReading`` at a time.
+    """Samples from P2OS GYROpacs (0x98), fed ``GyroPacReading`` objects via :meth:`add_reading`.
 
-    A GYROpac holds the samples P2OS took since the previous one (one SIP cycle)::
+    A GYROpac holds the n samples P2OS took since the previous one (one SIP cycle)::
 
         |<------------- sip_cycle_s ------------->|
         prev GYROpac    s0      s1      s2      s3 = this GYROpac's arrival t_s
 
-    so sample k of n gets ``t_s - (n-1-k) * sip_cycle_s / n``: the newest at
-    the arrival time, the others evenly spaced back through the cycle.
-    ``reading.counts`` (and ``temperature_raw``) may be one value or a sequence.
-    Holes in ``reading.counter`` are counted as ``counter_gaps``.
+    so sample k of n gets ``t_s - latency_s - (n-1-k) * sip_cycle_s / n``: the
+    newest at the arrival time (less ``latency_s``), the others evenly spaced back
+    through the cycle. ``latency_s`` is the time from the newest A/D sample to the
+    packet's arrival (P2OS's A/D phase against its SIP send, plus the serial
+    transfer and the driver's service period); the source cannot see it, so it is
+    configured (measure it on the robot, e.g. by turning against the encoders).
+    Left at 0, sample times carry up to that much lag.
+
+    The Pioneer driver emits one reading per sample, all stamped with their
+    packet's arrival time and numbered by a running ``counter``; readings with
+    the same ``t_s`` are one packet. Their number n is taken from
+    ``samples_per_packet`` if given, else learnt from the previous packet (the
+    very first packet, of unknown size, is stacked at its arrival time). A reading
+    whose ``counts`` is a sequence is a whole packet and is spaced exactly.
+    Holes in ``counter`` are counted as ``counter_gaps``/``missed_samples``.
     """
 
     name = "gyropac"
 
     def __init__(self, model: Crs03Model, clock: Any, *, sip_cycle_s: float = 0.1,
-                 stale_after_s: float | None = None,
+                 samples_per_packet: int | None = None, latency_s: float = 0.0, stale_after_s: float | None = None,
                  temperature_c_from_raw: Callable[[int], float] | None = None, max_queue: int = 1024) -> None:
         if not sip_cycle_s > 0:
             raise ValueError(f"sip_cycle_s must be > 0, got {sip_cycle_s}")
+        if samples_per_packet is not None and samples_per_packet < 1:
+            raise ValueError(f"samples_per_packet must be >= 1 or None, got {samples_per_packet}")
         super().__init__(model, clock, stale_after_s=stale_after_s or 3.0 * sip_cycle_s, max_queue=max_queue)
+        if latency_s < 0:
+            raise ValueError(f"latency_s must be >= 0, got {latency_s}")
         self.sip_cycle_s = float(sip_cycle_s)
+        self.latency_s = float(latency_s)
+        self.samples_per_packet = samples_per_packet
         self._temp = temperature_c_from_raw
-        self._last_packet: int | None = None
+        self._last_counter: int | None = None
         self._sample_index = 0
+        self._group_t: float | None = None
+        self._group_k = 0
+        self._last_group_size: int | None = None
+
+    def _time_for(self, t_arrival: float, k: int, n: int) -> float:
+        t_s = t_arrival - self.latency_s - max(n - 1 - k, 0) * self.sip_cycle_s / n
+        last = self.last_sample
+        if last is not None and t_s <= last.t_s:  # keep time strictly increasing whatever arrives
+            t_s = last.t_s + 1e-9
+        return t_s
+
+    def _temperature(self, raw: Any) -> float | None:
+        if self._temp is None or raw is None:
+            return None
+        return self._temp(int(raw))
+
+    def _check_counter(self, counter: int) -> bool:
+        if self._last_counter is not None:
+            step = counter - self._last_counter
+            if step <= 0:
+                self.stats.duplicates += 1
+                return False
+            if step > 1:
+                self.stats.counter_gaps += 1
+                self.stats.missed_samples += step - 1
+        self._last_counter = counter
+        return True
 
     def add_reading(self, reading: Any) -> list[GyroSample]:
-        """Turn one GYROpac reading into samples; malformed readings are counted, not raised."""
+        """Turn one reading into samples; malformed readings are counted, never raised."""
         try:
             counts_list = [int(c) for c in _as_list(reading.counts)]
             temps = _as_list(getattr(reading, "temperature_raw", None))
             t_arrival = getattr(reading, "t_s", None)
             t_arrival = self.clock.now() if t_arrival is None else float(t_arrival)
-            packet = getattr(reading, "counter", None)
+            counter = getattr(reading, "counter", None)
+            counter = None if counter is None else int(counter)
         except (AttributeError, TypeError, ValueError) as exc:
             self._error("corrupt_frames", exc)
             return []
-        if packet is not None:
-            if self._last_packet is not None:
-                step = int(packet) - self._last_packet
-                if step == 0:
-                    self.stats.duplicates += 1
-                    return []
-                if step > 1:
-                    self.stats.counter_gaps += 1
-            self._last_packet = int(packet)
-        n = len(counts_list)
+        if not counts_list:
+            return []
+        whole_packet = isinstance(reading.counts, Sequence)
+        if not whole_packet and counter is not None and not self._check_counter(counter):
+            return []
         out = []
-        for k, counts in enumerate(counts_list):
-            raw_t = temps[k] if k < len(temps) else temps[-1] if temps else None
-            temp_c = self._temp(int(raw_t)) if (self._temp is not None and raw_t is not None) else None
-            self._sample_index += 1
-            t_s = t_arrival - (n - 1 - k) * self.sip_cycle_s / n
-            out.append(self._deliver(t_s, counts, self._sample_index, temperature_c=temp_c))
+        if whole_packet:
+            n = len(counts_list)
+            for k, counts in enumerate(counts_list):
+                raw_t = temps[k] if k < len(temps) else temps[-1]
+                self._sample_index += 1
+                out.append(self._deliver(self._time_for(t_arrival, k, n), counts, self._sample_index,
+                                         temperature_c=self._temperature(raw_t)))
+            return out
+        if self._group_t != t_arrival:
+            if self._group_t is not None:
+                self._last_group_size = self._group_k
+            self._group_t, self._group_k = t_arrival, 0
+        n = self.samples_per_packet or self._last_group_size or 1
+        k = self._group_k
+        self._group_k += 1
+        self._sample_index += 1
+        index = counter if counter is not None else self._sample_index
+        out.append(self._deliver(self._time_for(t_arrival, k, n), counts_list[0], index,
+                                 temperature_c=self._temperature(temps[0])))
         return out
+
+    def listener(self, item: Any) -> None:
+        """A PioneerRobot listener: takes the GyroPacReadings, ignores every other sample type."""
+        if hasattr(item, "counts") and hasattr(item, "temperature_raw"):
+            self.add_reading(item)
