@@ -93,7 +93,9 @@ class ReferenceIKF:
         cfg = self.cfg
         H = model.h_update_b()
         R = model.r_update_b(cfg.noise, dt)
-        S, y, nis = self._kalman(H, R, _wrap(self.nav.theta_rad - compass))
+        S, y, _ = self._kalman(H, R, _wrap(self.nav.theta_rad - compass))
+        # the gate judges one reading with its raw variance (the note: NIS = y^2/S against chi2(1))
+        nis = y * y / (self.P[2, 2] + math.radians(cfg.noise.compass_std_deg) ** 2)
         if nis <= cfg.gate_b_chi2:
             self._apply(H, R, S, y)
             self.state, self.reject_since = "ok", None

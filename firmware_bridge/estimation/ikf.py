@@ -16,6 +16,9 @@ calibrated gyro, distance from odometry, nothing learnt), ``og`` (update A),
 
 Compass gate (never latches)::
 
+    NIS_B = y^2 / (P22 + sigma_C^2): the plausibility of one reading, with the raw
+    (not correlation-inflated) compass variance; the fusion itself uses R2.
+
     ok --NIS > gate--> rejecting --continuous rejection >= compass_fail_after_s--> failed
     ^                      |                                                        |
     +----NIS <= gate-------+<------------ NIS <= gate --------------------------------+
@@ -212,8 +215,10 @@ class IndirectKalmanFilter:
         r = model.r_update_b(cfg.noise, dt_s)
         y = wrap_angle(self.nav.theta_rad - heading_rad)
         u = self.P[:, 2].copy()
-        s = float(u[2]) + r
-        nis = y * y / s
+        p22 = float(u[2])
+        s = p22 + r
+        # gate on one reading's plausibility (raw variance); fuse with the correlation-inflated R
+        nis = y * y / (p22 + cfg.noise.compass_var_rad2)
         if nis <= cfg.gate_b_chi2:
             self.P, dx = scalar_update(self.P, u, s, y)
             self._feedback(dx)
