@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import shutil
 import subprocess
 import threading
@@ -12,6 +13,7 @@ from firmware_bridge.capture import linktypes as lt
 from firmware_bridge.capture.pcapng import BLOCK_SHB, PcapngReader
 from firmware_bridge.capture.reader import capture_files, read_capture
 from firmware_bridge.capture.writer import SIM_EPOCH_NS, CaptureWriter, rotated_path
+from firmware_bridge.errors import CaptureError
 from firmware_bridge.runtime.clock import RealClock, SimClock
 
 
@@ -182,3 +184,23 @@ def test_bad_arguments_are_value_errors(tmp_path, sim_clock):
             w.write(s + 1, None, b"")
     finally:
         w.close()
+
+
+@pytest.mark.parametrize("threaded", [False, True])
+def test_disk_full_is_counted_and_reported_at_close(threaded):
+    full = "/dev/full"  # the standard Linux device whose writes fail with ENOSPC
+    if not os.path.exists(full):
+        pytest.skip("no /dev/full")
+    clock = SimClock() if not threaded else RealClock()
+    w = CaptureWriter(full, clock=clock, threaded=threaded, flush_interval_s=0.01)
+    ser = w.add_interface("s", lt.LINKTYPE_RTAC_SERIAL)
+    for i in range(3):
+        w.write(ser, None, bytes([i]))
+    if not threaded:
+        with pytest.raises(CaptureError):
+            w.flush()
+    with pytest.raises(CaptureError) as info:
+        w.close()
+    assert "No space" in str(info.value)
+    if not threaded:
+        assert w.write(ser, None, b"late") is False

@@ -155,9 +155,15 @@ class CaptureWriter:
             return False
         if not self.threaded:
             with self._lock:
-                self._handle_record(item)
-                if time.monotonic() >= self._next_flush:
-                    self._flush_pending()
+                try:
+                    self._handle_record(item)
+                    if time.monotonic() >= self._next_flush:
+                        self._flush_pending()
+                except OSError as exc:  # as in the thread: keep the reason, count, never raise here
+                    self.last_exception = exc
+                    self._dropped += 1
+                    log.error("capture writer for %s failed: %s", self.path, exc)
+                    return False
             return True
         try:
             self._queue.put_nowait(item)
@@ -175,10 +181,16 @@ class CaptureWriter:
             self._dropped += 1
 
     def flush(self) -> None:
-        """Synchronous mode: write what is pending now. Threaded mode: no-op (the thread flushes)."""
+        """Synchronous mode: write what is pending now (CaptureError if that fails). Threaded: no-op."""
         if not self.threaded:
             with self._lock:
-                self._flush_pending()
+                if self.last_exception is not None:
+                    return
+                try:
+                    self._flush_pending()
+                except OSError as exc:
+                    self.last_exception = exc
+                    raise CaptureError(f"capture write failed: {exc}", path=str(self.path)) from exc
 
     @property
     def stats(self) -> dict[str, Any]:
@@ -209,8 +221,11 @@ class CaptureWriter:
                     break
                 if rest is not _STOP and not (isinstance(rest, tuple) and rest[0] == "idb"):
                     self._dropped += 1
-        else:
-            self._flush_pending()
+        elif self.last_exception is None:
+            try:
+                self._flush_pending()
+            except OSError as exc:
+                self.last_exception = exc
         self._close_file()
         if self.last_exception is not None:
             raise CaptureError(f"capture writer failed: {self.last_exception}",
