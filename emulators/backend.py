@@ -1,0 +1,63 @@
+"""The ``emu:`` transport scheme (entry point ``firmware_bridge.backends``: ``emu``).
+
+``firmware_bridge.transport.open_stream("emu:pioneer", clock=clock, rig=rig)``
+and friends end here. ``rig`` is an :class:`~emulators.rig.EmulatedRig`; without
+one, a default rig is made per clock (so the three ``emu:`` devices opened on the
+same clock share one world)::
+
+    emu:pioneer   byte stream to the P2OS emulator
+    emu:i2c       the EmulatedSMBus with the CMPS03 (0x60) and the ADS1115 (0x48)
+    emu:can       a python-can virtual bus on the rig's CAN ADC node channel
+"""
+
+from __future__ import annotations
+
+import weakref
+from typing import Any
+
+from emulators.rig import EmulatedRig, RigOptions
+from firmware_bridge.errors import UnknownBackend
+from firmware_bridge.transport.registry import TransportUrl
+
+__all__ = ["open_stream", "open_i2c", "open_can", "build_rig", "rig_for"]
+
+_RIGS: weakref.WeakKeyDictionary[Any, EmulatedRig] = weakref.WeakKeyDictionary()
+
+
+def build_rig(clock: Any, options: RigOptions | None = None) -> EmulatedRig:
+    """Make a rig on ``clock`` and make it the default for ``emu:`` URLs opened on that clock."""
+    rig = EmulatedRig(clock, options)
+    _RIGS[clock] = rig
+    return rig
+
+
+def rig_for(clock: Any, rig: EmulatedRig | None = None) -> EmulatedRig:
+    if rig is not None:
+        return rig
+    if clock is None:
+        raise UnknownBackend("emu: transports need clock=... (the emulators run on the bridge's clock)")
+    existing = _RIGS.get(clock)
+    if existing is None or existing.closed:
+        existing = build_rig(clock)
+    return existing
+
+
+def _check(parsed: TransportUrl, expected: str) -> None:
+    if parsed.target != expected:
+        raise UnknownBackend(f"unknown emulated device {parsed.target!r} for this bus; "
+                             "valid: emu:pioneer (byte stream), emu:i2c (I2C), emu:can (CAN)", port=parsed.raw)
+
+
+def open_stream(parsed: TransportUrl, *, clock: Any = None, rig: EmulatedRig | None = None, **_: Any) -> Any:
+    _check(parsed, "pioneer")
+    return rig_for(clock, rig).open_robot_stream()
+
+
+def open_i2c(parsed: TransportUrl, *, clock: Any = None, rig: EmulatedRig | None = None, **_: Any) -> Any:
+    _check(parsed, "i2c")
+    return rig_for(clock, rig).open_i2c()
+
+
+def open_can(parsed: TransportUrl, *, clock: Any = None, rig: EmulatedRig | None = None, **_: Any) -> Any:
+    _check(parsed, "can")
+    return rig_for(clock, rig).open_can()

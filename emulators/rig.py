@@ -1,0 +1,158 @@
+"""The emulated robot as a whole: one world, every device emulator, the in-process buses.
+
+:class:`EmulatedRig` is what the ``emu:`` transports open. It builds, on one
+clock::
+
+    World (truth) --> PioneerEmulator  <--StreamPair-->  "emu:pioneer"   (P2OS bytes)
+           |------> Cmps03Emulator (0x60) --+
+           |------> Crs03Emulator --> Ads1115Emulator (0x48) --+--> EmulatedSMBus  "emu:i2c"
+           |                     +--> CanAdcNode --> python-can virtual channel     "emu:can"
+           |                     +--> GYROpac samples in the Pioneer's 0x98 packets
+
+Every device is driven by the clock, so on a SimClock the whole rig advances in
+lockstep with the bridge and is deterministic for a given seed.
+"""
+
+from __future__ import annotations
+
+import uuid
+from dataclasses import dataclass, field
+from typing import Any
+
+from emulators.ads1115 import Ads1115Emulator
+from emulators.can_adc_node import CanAdcNode
+from emulators.cmps03 import Cmps03Emulator
+from emulators.crs03 import Crs03Emulator
+from emulators.i2c import EmulatedSMBus
+from emulators.pioneer import PioneerEmulator
+from emulators.stream import StreamPair
+from emulators.world import NonSystematicErrors, SystematicErrors, World, WorldParams
+from firmware_bridge.devices.crs03 import AdcSpec
+from firmware_bridge.runtime.clock import Clock
+
+__all__ = ["RigOptions", "EmulatedRig"]
+
+GYROPAC_ADC = AdcSpec(bits=10, signed=False, full_scale_v=5.0)
+
+
+@dataclass(frozen=True)
+class RigOptions:
+    """What can vary between emulated runs."""
+
+    seed: int = 1
+    errors: str = "table1"  # "table1" (systematic errors drawn inside Table 1) or "none"
+    nonsystematic: bool = True  # slip and bumps
+    compass_noise_deg: float = 1.0  # white noise of one reading (assumption; CMPS03 accuracy 3-4 deg)
+    gyro_noise_density_deg_s_rthz: float = 0.05
+    gyro_bias_drift_rad_s_per_s: float = 0.0
+    gyro_internal_rate_hz: float = 200.0
+    can_rate_hz: float = 100.0
+    can_enabled: bool = True
+    systematic: SystematicErrors | None = None  # overrides `errors`
+    world_overrides: dict[str, Any] = field(default_factory=dict)
+
+    def world_params(self) -> WorldParams:
+        if self.errors not in ("table1", "none"):
+            raise ValueError(f"errors must be 'table1' or 'none', got {self.errors!r}")
+        if self.errors == "table1":
+            params = WorldParams.paper(self.seed, **self.world_overrides)
+        else:
+            params = WorldParams(seed=self.seed, **self.world_overrides)
+        changes: dict[str, Any] = {}
+        if self.systematic is not None:
+            changes["systematic"] = self.systematic
+        if not self.nonsystematic:
+            changes["nonsystematic"] = NonSystematicErrors()
+        if changes:
+            from dataclasses import replace
+
+            params = replace(params, **changes)
+        return params
+
+
+class EmulatedRig:
+    """The Pioneer-II with its CMPS03 and CRS03, in software."""
+
+    def __init__(self, clock: Clock, options: RigOptions | None = None) -> None:
+        self.clock = clock
+        self.options = options or RigOptions()
+        o = self.options
+        self.world = World(o.world_params(), clock=clock)
+        gyro_err = self.world.gyro_error_params()
+        self.gyro = Crs03Emulator(self.world.true_yaw_rate_rad_s, clock, scale_error=gyro_err.scale - 1.0,
+                                  bias_rad_s=gyro_err.bias_rad_s, noise_density_deg_s_rthz=o.gyro_noise_density_deg_s_rthz,
+                                  bias_drift_rad_s_per_s=o.gyro_bias_drift_rad_s_per_s,
+                                  seed=o.seed * 7919 + 1, internal_rate_hz=o.gyro_internal_rate_hz)
+        self.compass = Cmps03Emulator(self.world.compass_bearing_deg, clock=clock, noise_deg=o.compass_noise_deg,
+                                      seed=o.seed * 7919 + 2)
+        self.adc = Ads1115Emulator({0: self.gyro.voltage}, clock=clock, vdd_v=5.0)
+        self.i2c = EmulatedSMBus(bus=1)
+        self.i2c.attach(0x60, self.compass)
+        self.i2c.attach(0x48, self.adc)
+        self.can_channel = f"emu-gyro-{uuid.uuid4().hex[:8]}"
+        self.can_node = CanAdcNode(clock, self.gyro.voltage, channel=self.can_channel,
+                                   rate_hz=o.can_rate_hz) if o.can_enabled else None
+        self.pioneer = PioneerEmulator(clock, None, self.world, gyro_source=self._gyropac_samples)
+        self._pipes: list[StreamPair] = []
+        self._gyropac_buffer: list[tuple[int, int]] = []
+        self._gyropac_timer = clock.call_every(0.025, self._sample_gyropac)
+        self.closed = False
+
+    # -- GYROpac: the Pioneer's own 10-bit A/D samples the same gyro at 40 Hz -------------
+    def _sample_gyropac(self) -> None:
+        counts = GYROPAC_ADC.volts_to_counts(self.gyro.voltage())
+        self._gyropac_buffer.append((counts, 25))
+        del self._gyropac_buffer[:-16]
+
+    def _gyropac_samples(self) -> list[tuple[int, int]]:
+        out, self._gyropac_buffer = self._gyropac_buffer, []
+        return out
+
+    # -- transports ---------------------------------------------------------------------
+    def open_robot_stream(self) -> Any:
+        """A fresh client connection to the robot emulator (the old one, if any, drops)."""
+        pair = StreamPair(self.clock, "emu:pioneer")
+        self._pipes.append(pair)
+        del self._pipes[:-2]
+        self.pioneer.attach(pair.device)
+        return pair.host
+
+    def disconnect_robot(self) -> None:
+        """Unplug the robot cable: the current client stream raises TransportClosed."""
+        if self._pipes:
+            self._pipes[-1].disconnect()
+            self.pioneer.client_dropped()
+
+    def open_i2c(self) -> EmulatedSMBus:
+        return self.i2c
+
+    def open_can(self) -> Any:
+        import can
+
+        return can.Bus(interface="virtual", channel=self.can_channel)
+
+    # -- truth ----------------------------------------------------------------------------
+    def truth_pose(self) -> tuple[float, float, float]:
+        self.world.sync()
+        return self.world.x_m, self.world.y_m, self.world.theta_rad
+
+    def true_calibration(self) -> dict[str, float]:
+        """The systematic errors in the filter's parameterisation (ikf-model.md)."""
+        s = self.world.params.systematic
+        return {"eps_r": s.eps_right, "eps_l": s.eps_left, "b_m": s.wheelbase_error_m,
+                "eps_g": s.gyro_scale_error, "bias_g_rad_s": s.gyro_bias_rad_s}
+
+    def bearing_at_start_deg(self) -> float:
+        return self.world.params.bearing_at_theta0_deg
+
+    def close(self) -> None:
+        if self.closed:
+            return
+        self.closed = True
+        self._gyropac_timer.cancel()
+        for part in (self.can_node, self.gyro, self.compass, self.adc, self.pioneer, self.world):
+            close = getattr(part, "close", None)
+            if close is not None:
+                close()
+        for pair in self._pipes:
+            pair.disconnect()
