@@ -314,7 +314,7 @@ class PioneerEmulator:
         except DecodeError:
             self.stats["malformed"] += 1
             return
-        name = command_name(cmd.number, connected=self.connected)
+        name = command_name(cmd.number, connected=self.connected or (cmd.number == 1 and self.sync_stage == 3))
         self.commands_seen.append((now, name, cmd.arg))
         if not self.connected:
             self._handle_unsynced(cmd)
