@@ -19,7 +19,7 @@ from emulators.rig import EmulatedRig, RigOptions
 from firmware_bridge.errors import UnknownBackend
 from firmware_bridge.transport.registry import TransportUrl
 
-__all__ = ["open_stream", "open_i2c", "open_can", "build_rig", "rig_for"]
+__all__ = ["open_stream", "open_i2c", "open_can", "build_rig", "rig_for", "RigOptions", "EmulatedRig"]
 
 _RIGS: weakref.WeakKeyDictionary[Any, EmulatedRig] = weakref.WeakKeyDictionary()
 
@@ -61,3 +61,24 @@ def open_i2c(parsed: TransportUrl, *, clock: Any = None, rig: EmulatedRig | None
 def open_can(parsed: TransportUrl, *, clock: Any = None, rig: EmulatedRig | None = None, **_: Any) -> Any:
     _check(parsed, "can")
     return rig_for(clock, rig).open_can()
+
+
+def emulate(device: str, *, tcp: tuple[str, int] | None, pty: str | None, stop_event: Any,
+            on_ready: Any, world_seed: int | None = None) -> None:
+    """Serve an emulated device in real time until ``stop_event`` (``firmware-bridge emulate``).
+
+    One ground-truth body is shared by every session, so a client that reconnects
+    finds the robot where it left it.
+    """
+    from emulators.serve import pioneer_factory, serve_pty, serve_tcp
+    from emulators.world import World, WorldParams
+
+    if device != "pioneer":
+        raise UnknownBackend(f"unknown device {device!r}; valid: pioneer")
+    params = WorldParams.paper(world_seed) if world_seed is not None else WorldParams()
+    body = World(params)
+    factory = pioneer_factory(body=body, name="firmware-bridge")
+    if tcp is not None:
+        serve_tcp(tcp[0], tcp[1], factory, stop_event, on_ready)
+    else:
+        serve_pty(pty, factory, stop_event, on_ready)

@@ -27,12 +27,11 @@ from emulators.i2c import EmulatedSMBus
 from emulators.pioneer import PioneerEmulator
 from emulators.stream import StreamPair
 from emulators.world import NonSystematicErrors, SystematicErrors, World, WorldParams
-from firmware_bridge.devices.crs03 import AdcSpec
+from firmware_bridge.devices.crs03 import ADC10_5V
 from firmware_bridge.runtime.clock import Clock
 
 __all__ = ["RigOptions", "EmulatedRig"]
 
-GYROPAC_ADC = AdcSpec(bits=10, signed=False, full_scale_v=5.0)
 
 
 @dataclass(frozen=True)
@@ -100,7 +99,8 @@ class EmulatedRig:
 
     # -- GYROpac: the Pioneer's own 10-bit A/D samples the same gyro at 40 Hz -------------
     def _sample_gyropac(self) -> None:
-        counts = GYROPAC_ADC.volts_to_counts(self.gyro.voltage())
+        # wired as on P2OS robots: below 512 = counter-clockwise (P2OS-ROS ParseGyro)
+        counts = ADC10_5V.max_code - ADC10_5V.volts_to_counts(self.gyro.voltage())
         self._gyropac_buffer.append((counts, 25))
         del self._gyropac_buffer[:-16]
 

@@ -94,6 +94,11 @@ class GyroFeed:
         with self._lock:
             return self._integrator.integrate(t0_s, t1_s)
 
+    def discard_before(self, t_s: float) -> None:
+        """Forget samples older than ``t_s`` (after the gyro null was re-calibrated)."""
+        with self._lock:
+            self._integrator.discard_before(t_s)
+
 
 class CompassFeed:
     """The newest compass reading; each reading is handed to the filter once."""

@@ -1,0 +1,333 @@
+"""Build a running bridge from a config: transports -> drivers -> readers -> feeds -> filters -> sinks.
+
+:func:`build_station` is shared by ``run`` (real clock, device readers on
+threads), ``simulate`` and the tests (simulated clock, readers as clock
+events). Only the transport URLs decide what is real and what is emulated:
+``emu:`` URLs are opened with the station's clock and emulated rig, anything
+else goes to the real backends.
+
+Readers (device I/O never happens on the tick thread):
+
+* robot -- ``PioneerRobot.service()`` every ``robot_service_period_s``
+  (its own thread in real time), listeners push encoder samples and GYROpac
+  readings into the feeds;
+* compass -- ``Cmps03Compass.poll()`` at its period;
+* gyro -- the I2C ADC source reads at its rate (clock timer), the CAN source
+  drains its bus, GYROpac comes with the robot's packets.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+from firmware_bridge.config import BridgeConfig
+from firmware_bridge.devices.crs03 import ADC10_5V, ADS1115_6V144, AdcSpec, Crs03Model
+from firmware_bridge.devices.gyro_integrator import GyroIntegrator
+from firmware_bridge.devices.pioneer import PioneerRobot
+from firmware_bridge.devices.robot_params import P2DX
+from firmware_bridge.devices.samples import EncoderSample
+from firmware_bridge.estimation.calibration import Calibration
+from firmware_bridge.estimation.ikf import FilterConfig, IndirectKalmanFilter
+from firmware_bridge.estimation.noise import NoiseConfig
+from firmware_bridge.runtime.bridge import BridgeLimits, NavigationBridge
+from firmware_bridge.runtime.feeds import CompassFeed, EncoderFeed, GyroFeed
+from firmware_bridge.runtime.realtime import RealtimePolicy
+from firmware_bridge.runtime.scheduler import FixedRateScheduler
+from firmware_bridge.runtime.sinks import SinkSet
+from firmware_bridge.transport import open_can, open_i2c, open_stream, parse_url
+
+log = logging.getLogger(__name__)
+
+__all__ = ["Station", "build_station", "filter_config_from"]
+
+
+def filter_config_from(cfg: BridgeConfig, mode: str) -> FilterConfig:
+    noise = NoiseConfig(**cfg.filter.noise) if cfg.filter.noise else NoiseConfig()
+    return FilterConfig(mode=mode, wheelbase_nominal_m=cfg.robot.wheelbase_m, noise=noise,
+                        gate_a_chi2=cfg.filter.gate_a_chi2, gate_b_chi2=cfg.filter.gate_b_chi2,
+                        compass_fail_after_s=cfg.filter.compass_fail_after_s,
+                        compass_recover_consistent_n=cfg.filter.compass_recover_consistent_n)
+
+
+@dataclass
+class _Reader:
+    name: str
+    step: Callable[[], None]
+    period_s: float
+
+
+@dataclass
+class Station:
+    """Everything one run of the bridge consists of."""
+
+    config: BridgeConfig
+    clock: Any
+    robot: PioneerRobot
+    bridge: NavigationBridge
+    scheduler: FixedRateScheduler
+    filters: dict[str, IndirectKalmanFilter]
+    encoders: EncoderFeed
+    gyro_feed: GyroFeed | None
+    compass_feed: CompassFeed | None
+    compass: Any = None
+    gyro_source: Any = None
+    sinks: SinkSet | None = None
+    rig: Any = None
+    capture: Any = None
+    readers: list[_Reader] = field(default_factory=list)
+    closers: list[Callable[[], None]] = field(default_factory=list)
+    _threads: list[threading.Thread] = field(default_factory=list)
+    _stop: threading.Event = field(default_factory=threading.Event)
+    _handles: list[Any] = field(default_factory=list)
+    null_calibration: Any = None
+
+    # -- simulated clock -------------------------------------------------------------
+    def start_simulated(self) -> None:
+        """Schedule the readers and the ticks as clock events (lockstep)."""
+        self.robot.start()
+        for r in self.readers:
+            self._handles.append(self.clock.call_every(r.period_s, _guarded(r)))
+        self.scheduler.attach_simulated(self.clock)
+
+    def start_readers_simulated(self) -> None:
+        """Only the device readers (before the ticks start, e.g. for the gyro null calibration)."""
+        self.robot.start()
+        for r in self.readers:
+            self._handles.append(self.clock.call_every(r.period_s, _guarded(r)))
+
+    def start_ticks_simulated(self) -> None:
+        self.scheduler.attach_simulated(self.clock)
+
+    # -- gyro null at standstill ---------------------------------------------------------
+    def calibrate_gyro_null(self, duration_s: float) -> Any:
+        """Average the gyro's raw counts for ``duration_s`` while the encoders show no motion.
+
+        The readers must be running; on the simulated clock the clock is advanced,
+        on the real clock this waits (interruptible by :meth:`stop`). The result
+        (a ``NullCalibration``) is applied to the gyro model when accepted, and the
+        feeds are re-based so no sample converted with the old null is fused.
+        Returns None when there is no gyro or ``duration_s`` is 0.
+        """
+        if self.gyro_source is None or duration_s <= 0:
+            return None
+        counts: list[int] = []
+        self.gyro_source.add_listener(lambda s: counts.append(s.counts))
+        first_enc = self.robot.latest_encoder
+        if self.clock.simulated:
+            self.clock.advance(duration_s)
+        else:
+            self._stop.wait(duration_s)
+        last_enc = self.robot.latest_encoder
+        listeners = getattr(self.gyro_source, "_listeners", None)
+        if listeners:
+            listeners.pop()
+        moved = (first_enc is not None and last_enc is not None
+                 and (first_enc.left_ticks != last_enc.left_ticks or first_enc.right_ticks != last_enc.right_ticks))
+        if moved:
+            log.warning("gyro null calibration skipped: the robot moved")
+            return None
+        result = self.gyro_source.model.calibrate_null(counts)
+        if result.accepted:
+            log.info("gyro null calibrated at standstill: %.4f V from %d samples (%.3f deg/s spread)",
+                     result.null_v, result.n_samples, result.std_deg_s)
+        else:
+            log.warning("gyro null calibration rejected: %s", result.reason)
+        if self.gyro_feed is not None:
+            self.gyro_feed.discard_before(self.clock.now())
+        self.encoders.reset_reference()
+        self.null_calibration = result
+        return result
+
+    # -- real time --------------------------------------------------------------------
+    def start_readers_realtime(self) -> None:
+        self.robot.start()
+        for r in self.readers:
+            t = threading.Thread(target=self._reader_loop, args=(r,), name=f"reader-{r.name}", daemon=True)
+            t.start()
+            self._threads.append(t)
+
+    def start_ticks_realtime(self) -> None:
+        self.scheduler.start()
+
+    def start_realtime(self) -> None:
+        self.robot.start()
+        for r in self.readers:
+            t = threading.Thread(target=self._reader_loop, args=(r,), name=f"reader-{r.name}", daemon=True)
+            t.start()
+            self._threads.append(t)
+        self.scheduler.start()
+
+    def _reader_loop(self, r: _Reader) -> None:
+        step = _guarded(r)
+        while not self._stop.is_set():
+            step()
+            self._stop.wait(r.period_s)
+
+    def stop(self) -> None:
+        """Stop ticks and readers (the tick in progress finishes), close the robot link cleanly."""
+        self.scheduler.stop()
+        self._stop.set()
+        for h in self._handles:
+            h.cancel()
+        for t in self._threads:
+            t.join(2.0)
+        try:
+            self.robot.close()  # ENABLE 0, CLOSE
+            self.robot.service()
+        except Exception as exc:  # the link may be gone already
+            log.warning("closing the robot link: %s", exc)
+
+    def close(self) -> None:
+        """Release everything (after stop)."""
+        for fn in reversed(self.closers):
+            try:
+                fn()
+            except Exception as exc:
+                log.warning("shutdown step failed: %s", exc)
+        self.closers.clear()
+
+
+def _guarded(r: _Reader) -> Callable[[], None]:
+    state = {"errors": 0}
+
+    def run() -> None:
+        try:
+            r.step()
+        except Exception:  # a reader must never die
+            state["errors"] += 1
+            if state["errors"] <= 3 or state["errors"] % 1000 == 0:
+                log.exception("reader %s failed (%d errors)", r.name, state["errors"])
+    return run
+
+
+def _open_options(url: str, clock: Any, rig: Any) -> dict[str, Any]:
+    return {"clock": clock, "rig": rig} if parse_url(url).scheme == "emu" else {}
+
+
+def _gyro_model(cfg: BridgeConfig, adc: AdcSpec, *, sign: int = 1) -> Crs03Model:
+    g = cfg.gyro
+    return Crs03Model(adc, null_v=g.null_v, scale_v_per_deg_s=g.scale_v_per_deg_s, supply_v=g.supply_v, sign=sign)
+
+
+def build_station(cfg: BridgeConfig, clock: Any, *, modes: list[str] | None = None, rig: Any = None,
+                  sinks: SinkSet | None = None, on_record: Callable[[dict[str, Any]], None] | None = None,
+                  capture: Any = None, calibration: Calibration | None = None,
+                  robot_service_period_s: float = 0.01) -> Station:
+    """Assemble (but do not start) a station on ``clock``."""
+    modes = modes or [cfg.filter.mode]
+    closers: list[Callable[[], None]] = []
+    taps = capture
+
+    # -- robot ---------------------------------------------------------------------------
+    robot_url = cfg.robot.transport
+
+    def open_robot() -> Any:
+        stream = open_stream(robot_url, **_open_options(robot_url, clock, rig))
+        return taps.wrap_stream(stream, "pioneer") if taps is not None else stream
+
+    params = P2DX if cfg.robot.ticks_per_mm == P2DX.ticks_per_mm else \
+        type(P2DX)(**{**P2DX.__dict__, "ticks_per_mm": cfg.robot.ticks_per_mm})
+    use_gyropac = cfg.gyro.enabled and cfg.gyro.source == "gyropac"
+    robot = PioneerRobot(open_robot(), clock, params, sync_timeout_s=cfg.robot.sync_timeout_s,
+                         link_timeout_s=cfg.robot.link_timeout_s, pulse_period_s=cfg.robot.pulse_period_s,
+                         encoder_mode=2 if cfg.robot.encoder_stream else 0, gyro=use_gyropac, reopen=open_robot)
+    encoders = EncoderFeed()
+    last_state = {"state": robot.state}
+
+    def on_robot_sample(sample: Any) -> None:
+        if isinstance(sample, EncoderSample):
+            encoders.push(sample)
+
+    robot.add_listener(on_robot_sample)
+
+    def service_robot() -> None:
+        robot.service()
+        if robot.state != last_state["state"]:
+            if robot.state == "connected":
+                encoders.reset_reference()  # counters may have restarted with the robot
+            last_state["state"] = robot.state
+
+    readers = [_Reader("robot", service_robot, robot_service_period_s)]
+
+    # -- compass ---------------------------------------------------------------------------
+    compass = compass_feed = None
+    if cfg.compass.enabled:
+        from firmware_bridge.devices.cmps03 import Cmps03Compass
+
+        url = cfg.compass.transport
+        bus = open_i2c(url, **_open_options(url, clock, rig))
+        if taps is not None:
+            bus = taps.wrap_i2c(bus, "i2c-1")
+        offset = None if cfg.compass.heading_offset_deg == "auto" else float(cfg.compass.heading_offset_deg)
+        compass = Cmps03Compass(bus, clock, address=cfg.compass.address, port_name=getattr(bus, "port", url),
+                                period_s=cfg.compass.period_s, stale_after_s=cfg.compass.stale_after_s,
+                                heading_offset_deg=offset)
+        compass_feed = CompassFeed()
+
+        def poll_compass(c: Any = compass, feed: CompassFeed = compass_feed) -> None:
+            sample = c.poll()
+            if sample is not None:
+                feed.push(sample)
+
+        readers.append(_Reader("compass", poll_compass, cfg.compass.period_s))
+
+    # -- gyro ------------------------------------------------------------------------------
+    gyro_source = gyro_feed = None
+    if cfg.gyro.enabled:
+        from firmware_bridge.devices import gyro_sources as gs
+
+        integrator = GyroIntegrator(max_gap_s=cfg.gyro.stale_after_s)
+        gyro_feed = GyroFeed(integrator)
+        url = cfg.gyro.transport
+        if cfg.gyro.source == "i2c-adc":
+            from firmware_bridge.devices.ads1115 import Ads1115
+
+            bus = open_i2c(url, **_open_options(url, clock, rig))
+            if taps is not None:
+                bus = taps.wrap_i2c(bus, "i2c-1")
+            adc = Ads1115(bus, address=cfg.gyro.address, port_name=getattr(bus, "port", url))
+            adc.configure((0, None), pga_fs_v=cfg.gyro.adc_full_scale_v, data_rate_sps=250, continuous=True)
+            spec = ADS1115_6V144 if cfg.gyro.adc_full_scale_v == 6.144 else \
+                AdcSpec(16, True, cfg.gyro.adc_full_scale_v, name="ads1115")
+            gyro_source = gs.I2cAdcGyroSource(adc, _gyro_model(cfg, spec), clock, rate_hz=cfg.gyro.rate_hz,
+                                              stale_after_s=cfg.gyro.stale_after_s)
+        elif cfg.gyro.source == "can-adc":
+            from firmware_bridge.devices.crs03 import ADC12_5V
+
+            bus = open_can(url, **_open_options(url, clock, rig))
+            if taps is not None:
+                bus = taps.wrap_can(bus, "can0")
+            gyro_source = gs.CanAdcGyroSource(bus, _gyro_model(cfg, ADC12_5V), clock,
+                                              mode="poll" if clock.simulated else "notifier",
+                                              stale_after_s=cfg.gyro.stale_after_s)
+            if clock.simulated:
+                readers.append(_Reader("gyro", gyro_source.pump, 1.0 / cfg.gyro.rate_hz))
+            closers.append(bus.shutdown)
+        else:  # gyropac: P2OS's 10-bit A/D, below 512 = counter-clockwise
+            gyro_source = gs.GyroPacSource(_gyro_model(cfg, ADC10_5V, sign=-1), clock,
+                                           stale_after_s=max(cfg.gyro.stale_after_s, 0.35))
+            robot.add_listener(gyro_source.listener)
+        gyro_source.add_listener(gyro_feed.push)
+        closers.append(gyro_source.close)
+
+    # -- filters, bridge, scheduler ---------------------------------------------------------
+    filters = {m: IndirectKalmanFilter(filter_config_from(cfg, m), calibration=calibration) for m in modes}
+    limits = BridgeLimits(gyro_stale_after_s=cfg.gyro.stale_after_s, compass_stale_after_s=cfg.compass.stale_after_s)
+    bridge = NavigationBridge(clock=clock, filters=filters, encoders=encoders, gyro=gyro_feed,
+                              compass=compass_feed, sinks=sinks, limits=limits, link_state=lambda: robot.state,
+                              on_record=on_record)
+    policy = None
+    s = cfg.scheduler
+    if s.fifo_priority or s.lock_memory or s.cpu_affinity:
+        policy = RealtimePolicy(fifo_priority=s.fifo_priority or None, lock_memory=s.lock_memory,
+                                cpu_affinity=tuple(s.cpu_affinity))
+    scheduler = FixedRateScheduler(bridge.tick, rate_hz=s.rate_hz, clock=clock, realtime=policy)
+    bridge.timing = scheduler.stats
+    return Station(config=cfg, clock=clock, robot=robot, bridge=bridge, scheduler=scheduler, filters=filters,
+                   encoders=encoders, gyro_feed=gyro_feed, compass_feed=compass_feed, compass=compass,
+                   gyro_source=gyro_source, sinks=sinks, rig=rig, capture=capture, readers=readers,
+                   closers=closers)

@@ -1,0 +1,208 @@
+"""The tick: encoder increments + gyro integral + fresh compass -> filters -> sinks.
+
+One :class:`NavigationBridge` per run. Its :meth:`tick` is what the
+fixed-rate scheduler calls (on its real thread on the robot, or as a periodic
+event of the simulated clock); it never touches a device, only the feeds that
+the readers fill::
+
+    inc   = encoders.take()                          increments since the last tick, over [t0, t1]
+    dpsi  = gyro.integrate(t0, t1)                    same interval, trapezoid, ends interpolated
+    comp  = compass.take_fresh(now)                   newest unused reading younger than stale_after_s
+    for each filter: step(t1, t1 - t0, dl, dr, dpsi | None, comp.heading | None)
+    sinks.emit(record)                                one record per tick and mode, never blocking
+
+Degraded operation: when the gyro is stale, update A is skipped (``dpsi`` None);
+when the compass is stale, update B is skipped; when the robot link is lost no
+increments arrive, the pose is held and the record is marked ``valid: false``.
+Each change of a device's health is logged once and shown in :meth:`status`.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+from firmware_bridge.runtime.feeds import CompassFeed, EncoderFeed, GyroFeed
+from firmware_bridge.runtime.scheduler import Tick
+from firmware_bridge.runtime.sinks import SinkSet
+from firmware_bridge.runtime.timing import TimingStats
+
+log = logging.getLogger(__name__)
+
+__all__ = ["NavigationBridge", "BridgeLimits", "record_from_result"]
+
+
+@dataclass(frozen=True)
+class BridgeLimits:
+    gyro_stale_after_s: float = 0.2
+    compass_stale_after_s: float = 0.5
+    gyro_hold_max_s: float = 0.03  # an interval end at most this far past the newest gyro sample is held
+    max_interval_s: float = 1.0  # encoder intervals longer than this (after a gap) are not fused
+
+
+def record_from_result(result: Any, *, tick: int, mode: str, link: str, health: Mapping[str, str],
+                       valid: bool) -> dict[str, Any]:
+    """The JSON-lines record of one tick (schema in the README and :mod:`firmware_bridge.runtime.sinks`)."""
+    return {
+        "t": result.t_s,
+        "tick": tick,
+        "mode": mode,
+        "x_m": result.x_m,
+        "y_m": result.y_m,
+        "theta_rad": result.theta_rad,
+        "cov": [list(row) for row in result.cov_pose],
+        "valid": bool(valid and result.valid),
+        "calib": {"eps_r": result.eps_r, "eps_l": result.eps_l, "b_m": result.b_m, "eps_g": result.eps_g,
+                  "bias_g_rad_s": result.bias_g_rad_s},
+        "calib_sigma": {"eps_r": result.sigma_eps_r, "eps_l": result.sigma_eps_l, "b_m": result.sigma_b_m,
+                        "eps_g": result.sigma_eps_g, "bias_g_rad_s": result.sigma_bias_g_rad_s},
+        "updates": dict(result.updates),
+        "nis": dict(result.nis),
+        "compass_state": result.compass_state,
+        "link": link,
+        "health": dict(health),
+    }
+
+
+@dataclass
+class _Health:
+    state: dict[str, str] = field(default_factory=lambda: {"robot": "starting", "gyro": "starting",
+                                                           "compass": "starting"})
+    changes: int = 0
+
+    def set(self, device: str, state: str, detail: str = "") -> None:
+        old = self.state.get(device)
+        if old != state:
+            self.state[device] = state
+            self.changes += 1
+            level = logging.INFO if state == "ok" else logging.WARNING
+            log.log(level, "%s: %s -> %s%s", device, old, state, f" ({detail})" if detail else "")
+
+
+class NavigationBridge:
+    """Feeds in, estimates out, one call of :meth:`tick` per scheduler tick."""
+
+    def __init__(self, *, clock: Any, filters: Mapping[str, Any], encoders: EncoderFeed,
+                 gyro: GyroFeed | None = None, compass: CompassFeed | None = None,
+                 sinks: SinkSet | None = None, limits: BridgeLimits | None = None,
+                 link_state: Callable[[], str] = lambda: "connected",
+                 on_record: Callable[[dict[str, Any]], None] | None = None,
+                 timing: TimingStats | None = None) -> None:
+        if not filters:
+            raise ValueError("at least one filter is needed")
+        self.clock = clock
+        self.filters = dict(filters)
+        self.encoders = encoders
+        self.gyro = gyro
+        self.compass = compass
+        self.sinks = sinks
+        self.limits = limits or BridgeLimits()
+        self.link_state = link_state
+        self.on_record = on_record
+        self.timing = timing or TimingStats()
+        self.health = _Health()
+        self.last_records: dict[str, dict[str, Any]] = {}
+        self.counts = {"ticks": 0, "fused": 0, "held": 0, "long_intervals": 0, "gyro_incomplete": 0}
+        self._last_t = clock.now()
+        if gyro is None:
+            self.health.state["gyro"] = "off"
+        if compass is None:
+            self.health.state["compass"] = "off"
+
+    # -- per-device health ----------------------------------------------------------
+    def _update_health(self, now: float, link: str) -> None:
+        self.health.set("robot", "ok" if link == "connected" else link)
+        for name, feed, limit in (("gyro", self.gyro, self.limits.gyro_stale_after_s),
+                                  ("compass", self.compass, self.limits.compass_stale_after_s)):
+            if feed is None:
+                continue
+            last = feed.last_arrival_s
+            if last is None:
+                self.health.set(name, "waiting")
+            elif now - last > limit:
+                self.health.set(name, "stale", f"no sample for {now - last:.2f} s")
+            else:
+                self.health.set(name, "ok")
+
+    # -- the tick ---------------------------------------------------------------------
+    def tick(self, tick: Tick) -> None:
+        now = self.clock.now()
+        link = self.link_state()
+        self._update_health(now, link)
+        self.counts["ticks"] += 1
+        inc = self.encoders.take()
+        compass = None
+        if self.compass is not None:
+            compass = self.compass.take_fresh(now, self.limits.compass_stale_after_s)
+        heading = compass.heading_rad if compass is not None else None
+        if inc is None or not inc.t1_s > inc.t0_s:
+            self._emit_held(tick, link)
+            return
+        dt = inc.t1_s - inc.t0_s
+        if dt > self.limits.max_interval_s:
+            # after a link gap: the increment is real motion but no gyro interval can be trusted over it
+            self.counts["long_intervals"] += 1
+        dpsi = self._gyro_increment(inc.t0_s, inc.t1_s)
+        self.counts["fused"] += 1
+        link_ok = link == "connected"
+        for mode, f in self.filters.items():
+            result = f.step(inc.t1_s, dt, inc.d_left_m, inc.d_right_m, dpsi, heading)
+            rec = record_from_result(result, tick=tick.index, mode=mode, link=link, health=self.health.state,
+                                     valid=link_ok)
+            self._out(mode, rec)
+        self.timing.latency_s.add(max(0.0, self.clock.now() - inc.arrived_s))
+
+    def _gyro_increment(self, t0: float, t1: float) -> float | None:
+        if self.gyro is None or self.health.state.get("gyro") != "ok":
+            return None
+        g = self.gyro.integrate(t0, t1)
+        if g.complete:
+            return g.dpsi_rad
+        last = self.gyro.last_arrival_s
+        if last is not None and g.n_samples > 0 and t1 - last <= self.limits.gyro_hold_max_s \
+                and g.gap_s <= self.limits.gyro_hold_max_s + (t1 - t0) / max(g.n_samples, 1):
+            return g.dpsi_rad  # the interval's end is a few ms past the newest sample: rate held
+        self.counts["gyro_incomplete"] += 1
+        return None
+
+    def _emit_held(self, tick: Tick, link: str) -> None:
+        """No new encoder packet this tick: repeat the last estimate of each mode, time advanced."""
+        self.counts["held"] += 1
+        now = self.clock.now()
+        for mode, f in self.filters.items():
+            if mode not in self.last_records:  # nothing fused yet: the filter's initial state
+                result = f.result(now, {"A": "skipped", "B": "skipped"}, {"A": None, "B": None})
+                self.last_records[mode] = record_from_result(result, tick=tick.index, mode=mode, link=link,
+                                                             health=self.health.state, valid=False)
+        for mode, rec in self.last_records.items():
+            held = dict(rec)
+            held["t"] = now
+            held["tick"] = tick.index
+            held["updates"] = {"A": "skipped", "B": "skipped"}
+            held["nis"] = {"A": None, "B": None}
+            held["link"] = link
+            held["health"] = dict(self.health.state)
+            held["valid"] = bool(rec["valid"] and link == "connected")
+            self._out(mode, held, remember=False)
+
+    def _out(self, mode: str, rec: dict[str, Any], *, remember: bool = True) -> None:
+        if remember:
+            self.last_records[mode] = rec
+        if self.on_record is not None:
+            self.on_record(rec)
+        if self.sinks is not None:
+            self.sinks.emit(rec)
+
+    def status(self) -> dict[str, Any]:
+        out: dict[str, Any] = {"health": dict(self.health.state), "counts": dict(self.counts)}
+        for mode, rec in self.last_records.items():
+            out.setdefault("estimate", {})[mode] = {k: rec[k] for k in ("t", "x_m", "y_m", "theta_rad", "valid")}
+        for name, feed in (("encoders", self.encoders), ("gyro", self.gyro), ("compass", self.compass)):
+            if feed is not None:
+                age = None if feed.last_arrival_s is None else self.clock.now() - feed.last_arrival_s
+                out.setdefault("feeds", {})[name] = {"received": feed.received,
+                                                     "age_s": None if age is None or not math.isfinite(age) else age}
+        return out

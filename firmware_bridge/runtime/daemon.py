@@ -1,0 +1,210 @@
+"""``firmware-bridge run``: the bridge as a daemon on the robot (or on emulated hardware).
+
+Start-up: open every transport (``emu:`` ones on an emulated rig driven by the
+real clock), start the device readers, connect to the robot (retrying with
+backoff for as long as it takes; the daemon never gives up on the link), measure
+the gyro null at standstill, then start the fixed-rate tick. With an emulated
+robot a mission drives the configured route.
+
+Shutdown on SIGTERM/SIGINT (or ``--duration``): the tick in progress finishes,
+the readers stop, the robot gets ENABLE 0 and CLOSE, sinks and the capture are
+drained, flushed and closed, the learned calibration is saved, exit code 0.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import signal
+import sys
+import threading
+from pathlib import Path
+from typing import Any
+
+from firmware_bridge.config import BridgeConfig
+from firmware_bridge.runtime.assembly import Station, build_station
+from firmware_bridge.runtime.clock import RealClock
+from firmware_bridge.runtime.sinks import CanPoseSink, CsvSink, JsonLinesSink, Sink, SinkSet, UdpSink
+from firmware_bridge.transport import open_can
+from firmware_bridge.transport.registry import load_plugin, parse_url
+
+log = logging.getLogger("firmware_bridge.daemon")
+
+__all__ = ["run_daemon", "build_sinks", "status_snapshot"]
+
+
+def build_sinks(cfg: BridgeConfig, *, out: str | None, threaded: bool, clock: Any = None, rig: Any = None) -> SinkSet:
+    s = cfg.sinks
+    sinks: list[Sink] = []
+    jsonl = out if out is not None else s.jsonl
+    if jsonl:
+        sinks.append(JsonLinesSink(jsonl))
+    if s.csv:
+        sinks.append(CsvSink(s.csv))
+    if s.udp:
+        sinks.append(UdpSink(s.udp))
+    if s.can:
+        opts = {"clock": clock, "rig": rig} if parse_url(s.can).scheme == "emu" else {}
+        sinks.append(CanPoseSink(open_can(s.can, **opts)))
+    return SinkSet(sinks, threaded=threaded, queue_size=s.queue_size)
+
+
+def status_snapshot(station: Station, sinks: SinkSet, started_s: float) -> dict[str, Any]:
+    b = station.bridge.status()
+    timing = station.scheduler.stats.summary().to_dict()
+    out = {
+        "uptime_s": round(station.clock.now() - started_s, 3),
+        "robot": {"state": station.robot.state, **{k: v for k, v in station.robot.stats.items()}},
+        "health": b["health"],
+        "feeds": b.get("feeds", {}),
+        "bridge": b["counts"],
+        "timing": timing,
+        "scheduler": {"rate_hz": station.scheduler.rate_hz, "errors": station.scheduler.errors,
+                      "realtime": station.scheduler.realtime_result},
+        "sinks": sinks.stats(),
+    }
+    if station.compass is not None:
+        out["compass"] = dict(station.compass.stats)
+    if station.gyro_source is not None:
+        st = station.gyro_source.stats
+        out["gyro"] = {k: v for k, v in vars(st).items() if isinstance(v, int | float)}
+    if station.capture is not None:
+        out["capture"] = station.capture.stats()
+    est = b.get("estimate")
+    if est:
+        out["estimate"] = est
+    return out
+
+
+def _status_line(snap: dict[str, Any]) -> str:
+    t = snap["timing"]
+    feeds = snap.get("feeds", {})
+    ages = " ".join(f"{k}={v['age_s']:.2f}s" if v.get("age_s") is not None else f"{k}=never"
+                    for k, v in feeds.items())
+    est = next(iter(snap.get("estimate", {}).values()), None)
+    pose = f"pose=({est['x_m']:.3f},{est['y_m']:.3f},{est['theta_rad']:.3f}) valid={est['valid']}" if est else "pose=-"
+    return (f"robot={snap['robot']['state']} health={snap['health']} {pose} ticks={t['ticks']} "
+            f"late p50/p99/max={t['lateness_p50_ms']:.2f}/{t['lateness_p99_ms']:.2f}/{t['lateness_max_ms']:.2f} ms "
+            f"compute p99={t['compute_p99_ms']:.2f} ms overruns={t['overruns']} ages: {ages} "
+            f"drops={ {k: v['dropped'] for k, v in snap['sinks'].items()} }")
+
+
+def run_daemon(cfg: BridgeConfig, *, duration_s: float | None = None, out: str | None = None,
+               capture_path: str | None = None, status_json: bool = False,
+               stop_event: threading.Event | None = None, install_signals: bool = True) -> int:
+    """Run until SIGTERM/SIGINT, ``duration_s`` or ``stop_event``. Returns the exit code."""
+    stop = stop_event or threading.Event()
+    if install_signals and threading.current_thread() is threading.main_thread():
+        for sig in (signal.SIGTERM, signal.SIGINT):
+            signal.signal(sig, lambda signum, frame: stop.set())
+    if cfg.scheduler.switch_interval_s > 0:
+        sys.setswitchinterval(cfg.scheduler.switch_interval_s)
+    clock = RealClock()
+    urls = [cfg.robot.transport] + ([cfg.compass.transport] if cfg.compass.enabled else []) + \
+        ([cfg.gyro.transport] if cfg.gyro.enabled and cfg.gyro.source != "gyropac" else [])
+    rig = None
+    if any(parse_url(u).scheme == "emu" for u in urls):
+        plugin = load_plugin("emu")
+        e = cfg.emulation
+        rig = plugin.build_rig(clock, plugin.RigOptions(seed=e.seed, errors=e.errors,
+                                                        can_enabled=cfg.gyro.source == "can-adc"))
+        log.info("emulated hardware: route %s, seed %d, errors %s", e.route, e.seed, e.errors)
+    calibration = None
+    cal_path = cfg.calibration.file
+    if cal_path and Path(cal_path).exists():
+        from firmware_bridge.estimation.calibration import Calibration
+
+        calibration = Calibration.load(cal_path)
+        log.info("calibration loaded from %s", cal_path)
+    sinks = build_sinks(cfg, out=out, threaded=True, clock=clock, rig=rig)
+    capture = None
+    capture_file = capture_path or cfg.capture.file
+    if capture_file:
+        from firmware_bridge.capture.session import CaptureSession
+
+        capture = CaptureSession(capture_file, clock=clock, threaded=True, max_bytes=cfg.capture.max_bytes or None,
+                                 can_log=cfg.capture.can_log or None)
+    station = build_station(cfg, clock, rig=rig, sinks=sinks, capture=capture, calibration=calibration)
+    started = clock.now()
+    exit_code = 0
+    mission_thread = None
+    try:
+        station.start_readers_realtime()
+        deadline = None if duration_s is None else started + duration_s
+        while not stop.is_set() and station.robot.state != "connected":
+            if deadline is not None and clock.now() >= deadline:
+                break
+            stop.wait(0.05)
+        if station.robot.state == "connected" and not stop.is_set():
+            station.calibrate_gyro_null(min(cfg.gyro.null_calibration_s,
+                                            max(0.0, (deadline or 1e18) - clock.now())))
+        if capture is not None:
+            capture.attach_ticks(station)
+        station.start_ticks_realtime()
+        if rig is not None and cfg.emulation.route != "idle":
+            mission_thread = threading.Thread(target=_drive_mission, args=(station, cfg, stop), name="mission",
+                                              daemon=True)
+            mission_thread.start()
+        period = cfg.sinks.status_period_s
+        next_status = clock.now() + period if period > 0 else None
+        while not stop.is_set():
+            now = clock.now()
+            if deadline is not None and now >= deadline:
+                break
+            waits = [0.5]
+            if deadline is not None:
+                waits.append(deadline - now)
+            if next_status is not None:
+                if now >= next_status:
+                    _log_status(station, sinks, started, status_json)
+                    next_status += period
+                waits.append(max(next_status - now, 0.0))
+            stop.wait(max(min(waits), 0.0))
+        if station.scheduler.last_exception is not None:
+            log.warning("last tick error: %r", station.scheduler.last_exception)
+    finally:
+        stop.set()
+        station.stop()  # finishes the tick, stops readers, ENABLE 0 + CLOSE
+        if mission_thread is not None:
+            mission_thread.join(2.0)
+        _log_status(station, sinks, started, status_json)
+        if cal_path and cfg.calibration.save_on_exit:
+            try:
+                next(iter(station.filters.values())).calibration().save(cal_path)
+                log.info("calibration saved to %s", cal_path)
+            except OSError as exc:
+                log.error("could not save calibration to %s: %s", cal_path, exc)
+                exit_code = 1
+        sinks.close()
+        station.close()
+        if capture is not None:
+            capture.close()
+        if rig is not None:
+            rig.close()
+        clock.close()
+    return exit_code
+
+
+def _log_status(station: Station, sinks: SinkSet, started: float, as_json: bool) -> None:
+    snap = status_snapshot(station, sinks, started)
+    if as_json:
+        print(json.dumps({"status": snap}, default=str), file=sys.stderr, flush=True)
+    else:
+        log.info("status: %s", _status_line(snap))
+
+
+def _drive_mission(station: Station, cfg: BridgeConfig, stop: threading.Event) -> None:
+    from firmware_bridge.runtime.missions import make_mission
+
+    mission = make_mission(cfg.emulation.route, laps=cfg.emulation.laps) if cfg.emulation.route != "random" \
+        else make_mission("random", seed=cfg.emulation.seed)
+    mission.start(station.robot, station.clock.now())
+    while not stop.is_set():
+        try:
+            if mission.update(station.clock.now(), station.robot.latest_status):
+                log.info("mission %s finished", cfg.emulation.route)
+                return
+        except Exception:
+            log.exception("mission failed")
+            return
+        stop.wait(0.1)

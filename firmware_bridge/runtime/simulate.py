@@ -1,0 +1,254 @@
+"""``firmware-bridge simulate``: the whole stack in lockstep on simulated time, Monte Carlo over seeds.
+
+One run::
+
+    SimClock -> EmulatedRig (world + device emulators, found through the ``emu`` plugin)
+             -> transports (bytes really cross them) -> drivers -> readers -> feeds
+             -> scheduler ticks -> one IKF per mode, all fed the *same* sensor stream
+    mission (route) drives the robot through the driver, as a user program would
+
+Per run and mode: final position error (m), heading RMSE (deg), the final pose
+NEES ``e^T P^-1 e`` (3 dof) and the final calibration estimates with their
+sigmas against the truth. Over runs: median and 90th percentile, the average
+NEES with its 95% chi-square band (``N * mean`` is chi-square with ``3N`` dof).
+Runs go to a process pool (one per core).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import os
+from collections.abc import Callable, Sequence
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from firmware_bridge.config import BridgeConfig, default_config
+from firmware_bridge.estimation.ikf import MODES
+from firmware_bridge.runtime.assembly import build_station
+from firmware_bridge.runtime.clock import SimClock
+from firmware_bridge.runtime.missions import make_mission
+from firmware_bridge.transport.registry import load_plugin
+
+log = logging.getLogger(__name__)
+
+__all__ = ["RunSpec", "RunResult", "simulate_run", "simulate_many", "summarize", "chi2_mean_bounds",
+           "CALIBRATION_NAMES"]
+
+CALIBRATION_NAMES = ("eps_r", "eps_l", "b_m", "eps_g", "bias_g_rad_s")
+MAX_ROUTE_S = 6 * 3600.0
+
+
+def chi2_mean_bounds(dof_per_run: int, runs: int, prob: float = 0.95) -> tuple[float, float]:
+    """Two-sided ``prob`` band of the average of ``runs`` chi-square(dof_per_run) values.
+
+    ``runs * mean`` is chi-square with ``k = runs * dof_per_run`` dof; its quantiles
+    come from the Wilson-Hilferty cube-root approximation (accurate to ~1e-3 here:
+    [2.360, 3.716] for 3 dof and 50 runs, as design/ikf-model.md gives).
+    """
+    from statistics import NormalDist
+
+    k = dof_per_run * runs
+    z = NormalDist().inv_cdf(0.5 + prob / 2)
+
+    def q(zz: float) -> float:
+        return k * (1 - 2 / (9 * k) + zz * math.sqrt(2 / (9 * k))) ** 3
+
+    return q(-z) / runs, q(z) / runs
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    route: str = "rectangle"
+    seed: int = 1
+    modes: tuple[str, ...] = MODES
+    laps: int = 1
+    errors: str = "table1"
+    nonsystematic: bool = True
+    compass_noise_deg: float = 1.0
+    capture_path: str | None = None
+    config: BridgeConfig | None = None
+    keep_trajectories: bool = False
+
+
+@dataclass
+class RunResult:
+    spec: RunSpec
+    sim_time_s: float
+    truth_calibration: dict[str, float]
+    metrics: dict[str, dict[str, Any]]  # per mode
+    trajectories: dict[str, np.ndarray] = field(default_factory=dict)  # mode -> (t, x, y, theta); "truth"
+    counts: dict[str, Any] = field(default_factory=dict)
+
+
+def _wrap(a: np.ndarray | float) -> Any:
+    return (np.asarray(a) + math.pi) % (2 * math.pi) - math.pi
+
+
+def simulate_run(spec: RunSpec, *, on_record: Callable[[dict[str, Any]], None] | None = None) -> RunResult:
+    """One lockstep run of the whole stack on one route and seed."""
+    cfg = spec.config or default_config()
+    plugin = load_plugin("emu")
+    clock = SimClock()
+    rig = plugin.build_rig(clock, plugin.RigOptions(seed=spec.seed, errors=spec.errors,
+                                                    nonsystematic=spec.nonsystematic,
+                                                    compass_noise_deg=spec.compass_noise_deg,
+                                                    can_enabled=cfg.gyro.source == "can-adc"))
+    records: dict[str, list[tuple[float, float, float, float, list[list[float]], dict[str, Any], dict]]] = {
+        m: [] for m in spec.modes}
+
+    def keep(rec: dict[str, Any]) -> None:
+        records[rec["mode"]].append((rec["t"], rec["x_m"], rec["y_m"], rec["theta_rad"], rec["cov"],
+                                     rec["calib"], rec["calib_sigma"]))
+        if on_record is not None:
+            on_record(rec)
+
+    capture = None
+    if spec.capture_path:
+        from firmware_bridge.capture.session import CaptureSession
+
+        capture = CaptureSession(spec.capture_path, clock=clock, threaded=False)
+    station = build_station(cfg, clock, modes=list(spec.modes), rig=rig, on_record=keep, capture=capture)
+    try:
+        station.start_readers_simulated()
+        station.robot.connect(timeout_s=15.0)
+        station.calibrate_gyro_null(cfg.gyro.null_calibration_s)
+        if capture is not None:
+            capture.attach_ticks(station)
+        station.start_ticks_simulated()
+        mission = make_mission(spec.route, laps=spec.laps) if spec.route != "idle" else make_mission("idle")
+        mission.start(station.robot, clock.now())
+        t_end = clock.now() + MAX_ROUTE_S
+        while clock.now() < t_end:
+            clock.advance(0.1)
+            if mission.update(clock.now(), station.robot.latest_status):
+                break
+        clock.advance(1.0)  # let the robot settle and the last packets arrive
+        station.stop()
+        clock.advance(0.2)
+    finally:
+        station.close()
+        if capture is not None:
+            capture.close()
+    truth = rig.world.truth.as_array()
+    truth_cal = rig.true_calibration()
+    cal = station.null_calibration
+    if cal is not None and cal.accepted and station.gyro_source is not None:
+        # the start-up null calibration removed part of the bias: the filter sees only the residual
+        model = station.gyro_source.model
+        shift_rad_s = math.radians((cal.null_v - cfg.gyro.null_v) / model.scale_v_per_deg_s) * model.sign
+        truth_cal["bias_g_rad_s"] -= shift_rad_s
+    counts = {"bridge": dict(station.bridge.counts), "robot": dict(station.robot.stats),
+              "ticks": station.scheduler.ticks}
+    rig.close()
+    metrics: dict[str, dict[str, Any]] = {}
+    trajectories: dict[str, np.ndarray] = {}
+    tt, tx, ty, tth = truth[:, 0], truth[:, 1], truth[:, 2], np.unwrap(truth[:, 3])
+    for mode, recs in records.items():
+        if not recs:
+            metrics[mode] = {"final_error_m": math.nan, "heading_rmse_deg": math.nan, "nees": math.nan}
+            continue
+        t = np.array([r[0] for r in recs])
+        x = np.array([r[1] for r in recs])
+        y = np.array([r[2] for r in recs])
+        th = np.array([r[3] for r in recs])
+        true_x = np.interp(t, tt, tx)
+        true_y = np.interp(t, tt, ty)
+        true_th = np.interp(t, tt, tth)
+        dth = _wrap(th - true_th)
+        e = np.array([x[-1] - true_x[-1], y[-1] - true_y[-1], dth[-1]])
+        cov = np.array(recs[-1][4])
+        try:
+            nees = float(e @ np.linalg.solve(cov, e))
+        except np.linalg.LinAlgError:
+            nees = math.inf
+        calib, sigma = recs[-1][5], recs[-1][6]
+        metrics[mode] = {
+            "final_error_m": float(math.hypot(e[0], e[1])),
+            "final_error_xy_m": [float(e[0]), float(e[1])],
+            "final_heading_error_deg": float(math.degrees(e[2])),
+            "heading_rmse_deg": float(math.degrees(math.sqrt(float(np.mean(dth ** 2))))),
+            "nees": nees,
+            "calibration": {k: {"estimate": calib[k], "sigma": sigma[k], "truth": truth_cal[k]}
+                            for k in CALIBRATION_NAMES},
+        }
+        if spec.keep_trajectories:
+            trajectories[mode] = np.column_stack([t, x, y, th])
+    if spec.keep_trajectories:
+        trajectories["truth"] = truth[:, :4]
+    return RunResult(spec, float(clock.now()), truth_cal, metrics, trajectories, counts)
+
+
+def _run_quiet(spec: RunSpec) -> RunResult:
+    logging.getLogger().setLevel(logging.ERROR)
+    return simulate_run(spec)
+
+
+def simulate_many(specs: Sequence[RunSpec], *, workers: int | None = None,
+                  progress: Callable[[int, int], None] | None = None) -> list[RunResult]:
+    """Run ``specs`` on a process pool (one worker per core by default), results in spec order."""
+    workers = workers or min(len(specs), os.cpu_count() or 1)
+    if workers <= 1 or len(specs) == 1:
+        out = []
+        for i, s in enumerate(specs):
+            out.append(simulate_run(s))
+            if progress:
+                progress(i + 1, len(specs))
+        return out
+    results: list[RunResult | None] = [None] * len(specs)
+    with ProcessPoolExecutor(max_workers=workers) as pool:
+        futures = {pool.submit(_run_quiet, s): i for i, s in enumerate(specs)}
+        done = 0
+        from concurrent.futures import as_completed
+
+        for fut in as_completed(futures):
+            results[futures[fut]] = fut.result()
+            done += 1
+            if progress:
+                progress(done, len(specs))
+    return [r for r in results if r is not None]
+
+
+def _pct(values: list[float], q: float) -> float:
+    finite = [v for v in values if math.isfinite(v)]
+    return float(np.percentile(finite, q)) if finite else math.nan
+
+
+def summarize(results: Sequence[RunResult]) -> dict[str, Any]:
+    """The ``--json`` summary (a stable interface, documented in the README)."""
+    if not results:
+        raise ValueError("no runs to summarize")
+    spec = results[0].spec
+    n = len(results)
+    lo, hi = chi2_mean_bounds(3, n)
+    modes: dict[str, Any] = {}
+    for mode in spec.modes:
+        ms = [r.metrics[mode] for r in results if mode in r.metrics]
+        fe = [m["final_error_m"] for m in ms]
+        hr = [m["heading_rmse_deg"] for m in ms]
+        nees = [m["nees"] for m in ms]
+        entry: dict[str, Any] = {
+            "final_error_m": {"median": _pct(fe, 50), "p90": _pct(fe, 90), "mean": float(np.nanmean(fe))},
+            "heading_rmse_deg": {"median": _pct(hr, 50), "p90": _pct(hr, 90)},
+            "nees": {"mean": float(np.mean(nees)), "bounds": [lo, hi],
+                     "inside": bool(lo <= float(np.mean(nees)) <= hi)},
+            "calibration": {},
+        }
+        for k in CALIBRATION_NAMES:
+            est = np.array([m["calibration"][k]["estimate"] for m in ms if "calibration" in m])
+            sig = np.array([m["calibration"][k]["sigma"] for m in ms if "calibration" in m])
+            tru = np.array([m["calibration"][k]["truth"] for m in ms if "calibration" in m])
+            if est.size == 0:
+                continue
+            err = est - tru
+            entry["calibration"][k] = {
+                "estimate": float(np.median(est)), "sigma": float(np.median(sig)), "truth": float(np.median(tru)),
+                "rmse": float(np.sqrt(np.mean(err ** 2))),
+                "normalized_rms": float(np.sqrt(np.mean((err / np.where(sig > 0, sig, np.nan)) ** 2))),
+            }
+        modes[mode] = entry
+    return {"route": spec.route, "runs": n, "seeds": [r.spec.seed for r in results],
+            "sim_time_s": float(np.mean([r.sim_time_s for r in results])), "modes": modes}
