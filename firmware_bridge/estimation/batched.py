@@ -139,7 +139,7 @@ class BatchedIKF:
                 gl[3] = -inv_b * m
                 gg = np.zeros((4, n))
                 gg[3] = 1.0 - m
-            return e, (np.array(gr), np.array(gl), gg), r3, r4, r5
+            return e, (np.array(gr), np.array(gl), gg)
         # gyrodometry (mode "gyro"), possibly mixed with odometry-heading steps where the gyro is missing
         g = gyro_heading
         zero = np.zeros(n)
@@ -164,7 +164,7 @@ class BatchedIKF:
         gl = np.array([w(g, 0.5 * ca, 0.5 * ca + k * sa), w(g, 0.5 * sa, 0.5 * sa - k * ca), w(g, zero, -inv_b),
                        w(gyro, zero, -inv_b)])
         gg = np.array([w(g, -0.5 * dss, zero), w(g, 0.5 * dsc, zero), w(g, 1.0, zero), w(gyro, 1.0, zero)])
-        return e, (gr, gl, gg), r3, r4, r5
+        return e, (gr, gl, gg)
 
     # -- the step ---------------------------------------------------------------------------------
     def step(self, dt_s: float, d_left_m, d_right_m, dpsi_rad=None, compass_rad=None, *,
@@ -206,7 +206,7 @@ class BatchedIKF:
         self.theta_gyro_rad += np.where(gyro, dpsi, dth_o)
 
         # ---- F and G entries (model.py, vectorised) ----
-        e, gcols, r3, r4, r5 = self._entries(gyro, gyro_heading, sr, sl, ds, bb, dpsi, ca, sa, dt_s)
+        e, gcols = self._entries(gyro, gyro_heading, sr, sl, ds, bb, dpsi, ca, sa, dt_s)
         p = self.P
         rs = self._rs  # rows R of F P
         for ii, r in enumerate(_ROWS):
@@ -239,7 +239,13 @@ class BatchedIKF:
         # ---- update A ----
         if cfg.update_a_on:
             code_a[:] = np.where(gyro, _APPLIED, _SKIPPED)
-            h3, h4, h5, h7, h8 = r3, r4, r5, -dpsi, -dt_s
+            # model.h_update_a_entries: H1 at sR* = dS + dpsi*B/2, sL* = dS - dpsi*B/2
+            d_over_b = ds / bb
+            half_psi = 0.5 * dpsi
+            h3, h4, h5, h7, h8 = d_over_b + half_psi, -(d_over_b - half_psi), dpsi / bb, -dpsi, -dt_s
+            still = (sr == 0.0) & (sl == 0.0)  # standstill: H1 = [0, ..., 0, -dt]
+            if still.any():
+                h3, h4, h5, h7 = (np.where(still, 0.0, v) for v in (h3, h4, h5, h7))
             u = p[:, 3] * h3 + p[:, 4] * h4 + p[:, 5] * h5 + p[:, 7] * h7 + p[:, 8] * h8
             s = (u[3] * h3 + u[4] * h4 + u[5] * h5 + u[7] * h7 + u[8] * h8
                  + noise.encoder_var_m2_per_m * (np.abs(sr) + np.abs(sl)) / (bb * bb)

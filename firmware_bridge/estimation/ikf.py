@@ -188,9 +188,8 @@ class IndirectKalmanFilter:
             if dpsi_rad is None:
                 upd_a = "skipped"
             else:
-                b = inc.wheelbase_m
-                h = np.array((inc.ds_r_m / b, -inc.ds_l_m / b, (inc.ds_r_m - inc.ds_l_m) / (b * b), 0.0,
-                              -inc.dpsi_rad, -dt_s))
+                h3, h4, h5, h7, h8 = model.h_update_a_entries(inc)
+                h = np.array((h3, h4, h5, 0.0, h7, h8))
                 u = self.P[:, 3:9] @ h
                 s = float(h @ u[3:9]) + model.r_update_a(inc, noise)
                 y = inc.dtheta_odo_rad - inc.dpsi_rad

@@ -42,6 +42,17 @@ Measurement A (odometry vs gyro, same interval)::
     z1 = dth_O - dpsi,  H1 = [0, 0, 0, sR/B, -sL/B, (sR-sL)/B^2, 0, -dpsi, -dt]
     R1 = k_e*(|sR| + |sL|)/B^2 + arw^2*dt
 
+H1 is evaluated at the best estimate of the *true* wheel increments, not at the
+noisy measured ones: ``sR* = dS + dpsi*B/2``, ``sL* = dS - dpsi*B/2`` (mean
+distance from odometry, rotation from the gyro). At the noise-free truth they
+are the same (dpsi = (sR - sL)/B). With the measured ones the slip noise
+``(n_R - n_L)`` would sit both in z1 and in H1's wheelbase entry
+``(sR - sL)/B^2``, E[h5 * z1] = var(n_R - n_L)/B^3 > 0, and every straight metre
+would push b_hat (and, through the turn correlation, eps_G_hat) in one
+direction: an errors-in-variables bias measured at ~7 mm of wheelbase over two
+laps. ``dS`` is uncorrelated with ``n_R - n_L`` for equal wheel travel, and the
+gyro noise is ten times smaller than the slip noise.
+
 Measurement B (fused heading vs compass)::
 
     z2 = wrap(theta_hat - theta_C),  H2 = e_2,
@@ -60,7 +71,7 @@ from .state import N_STATES
 
 __all__ = ["F_PATTERN", "G_PATTERN", "PARAM_ROWS", "transition_entries", "noise_entries",
            "noise_variances", "transition_matrix", "noise_matrix", "process_noise",
-           "h_update_a", "z_update_a", "r_update_a", "h_update_b", "r_update_b"]
+           "h_update_a", "h_update_a_entries", "z_update_a", "r_update_a", "h_update_b", "r_update_b"]
 
 #: (row, col) of F's non-identity entries, per kind, in the order transition_entries returns them
 F_PATTERN: dict[int, tuple[tuple[int, int], ...]] = {
@@ -152,15 +163,24 @@ def process_noise(inc: Increments, noise: NoiseConfig) -> np.ndarray:
     return q
 
 
+def h_update_a_entries(inc: Increments) -> tuple[float, float, float, float, float]:
+    """H1's entries in columns (3, 4, 5, 7, 8), at sR* = dS + dpsi*B/2, sL* = dS - dpsi*B/2.
+
+    Standstill (both encoders report exactly zero): the true rotation is zero, so
+    H1 = [0, ..., 0, -dt]: the gyro output is bias (plus noise) and observes it directly.
+    """
+    if inc.ds_r_m == 0.0 and inc.ds_l_m == 0.0:
+        return (0.0, 0.0, 0.0, 0.0, -inc.dt_s)
+    b = inc.wheelbase_m
+    d_over_b = inc.ds_m / b
+    half_psi = 0.5 * inc.dpsi_rad
+    return (d_over_b + half_psi, -(d_over_b - half_psi), inc.dpsi_rad / b, -inc.dpsi_rad, -inc.dt_s)
+
+
 def h_update_a(inc: Increments) -> np.ndarray:
     """H1 as a 9-vector."""
-    b = inc.wheelbase_m
     h = np.zeros(N_STATES)
-    h[3] = inc.ds_r_m / b
-    h[4] = -inc.ds_l_m / b
-    h[5] = (inc.ds_r_m - inc.ds_l_m) / (b * b)
-    h[7] = -inc.dpsi_rad
-    h[8] = -inc.dt_s
+    h[3], h[4], h[5], h[7], h[8] = h_update_a_entries(inc)
     return h
 
 
