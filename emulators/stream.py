@@ -52,6 +52,8 @@ class PipeEnd(ByteStream):
         with self._pair.condition:
             data = bytes(self._rx[:size])
             del self._rx[:size]
+            if data:
+                self._pair.condition.notify_all()  # a writer may wait in flush()
             return data
 
     def _read_internal(self, size: int, timeout: float | None) -> bytes:
@@ -75,6 +77,12 @@ class PipeEnd(ByteStream):
     def _in_waiting_internal(self) -> int:
         self._check_link()
         return len(self._rx)
+
+    def flush(self, timeout_s: float = 1.0) -> None:
+        """Wait until the peer has read what this end wrote (or the link dropped), as a UART drains."""
+        self._check_open()
+        self._pair.clock.wait_for(lambda: not self._tx or self._pair.disconnected, timeout_s,
+                                  self._pair.condition)
 
     def _close_internal(self) -> None:
         self._pair.disconnect()

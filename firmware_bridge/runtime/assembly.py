@@ -177,7 +177,8 @@ class Station:
             t.join(2.0)
         try:
             self.robot.close()  # ENABLE 0, CLOSE
-            self.robot.service()
+            if self.robot.stream is not None and self.robot.stream.is_open:
+                self.robot.stream.flush()  # the robot must receive them before the link is closed
         except Exception as exc:  # the link may be gone already
             log.warning("closing the robot link: %s", exc)
 

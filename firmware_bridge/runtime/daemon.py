@@ -91,8 +91,12 @@ def _status_line(snap: dict[str, Any]) -> str:
 
 def run_daemon(cfg: BridgeConfig, *, duration_s: float | None = None, out: str | None = None,
                capture_path: str | None = None, status_json: bool = False,
-               stop_event: threading.Event | None = None, install_signals: bool = True) -> int:
-    """Run until SIGTERM/SIGINT, ``duration_s`` or ``stop_event``. Returns the exit code."""
+               stop_event: threading.Event | None = None, install_signals: bool = True,
+               on_started: Any = None) -> int:
+    """Run until SIGTERM/SIGINT, ``duration_s`` or ``stop_event``. Returns the exit code.
+
+    ``on_started(station)`` is called once the ticks run (tests and embedding use it).
+    """
     stop = stop_event or threading.Event()
     if install_signals and threading.current_thread() is threading.main_thread():
         for sig in (signal.SIGTERM, signal.SIGINT):
@@ -141,6 +145,8 @@ def run_daemon(cfg: BridgeConfig, *, duration_s: float | None = None, out: str |
         if capture is not None:
             capture.attach_ticks(station)
         station.start_ticks_realtime()
+        if on_started is not None:
+            on_started(station)
         if rig is not None and cfg.emulation.route != "idle":
             mission_thread = threading.Thread(target=_drive_mission, args=(station, cfg, stop), name="mission",
                                               daemon=True)
@@ -164,9 +170,9 @@ def run_daemon(cfg: BridgeConfig, *, duration_s: float | None = None, out: str |
             log.warning("last tick error: %r", station.scheduler.last_exception)
     finally:
         stop.set()
-        station.stop()  # finishes the tick, stops readers, ENABLE 0 + CLOSE
-        if mission_thread is not None:
+        if mission_thread is not None:  # no motion command may follow the CLOSE
             mission_thread.join(2.0)
+        station.stop()  # finishes the tick, stops readers, ENABLE 0 + CLOSE
         _log_status(station, sinks, started, status_json)
         if cal_path and cfg.calibration.save_on_exit:
             try:

@@ -1,0 +1,108 @@
+"""``firmware-bridge simulate``: options -> runs -> summary table / JSON, per-run files, plot."""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import json
+import math
+import sys
+from pathlib import Path
+from typing import Any
+
+from firmware_bridge.config import BridgeConfig
+from firmware_bridge.runtime.simulate import RunSpec, simulate_many, simulate_run, summarize
+from firmware_bridge.runtime.sinks import to_json_line
+
+__all__ = ["simulate_command", "format_summary"]
+
+_GYRO_TRANSPORT = {"i2c-adc": "emu:i2c", "can-adc": "emu:can", "gyropac": "emu:pioneer"}
+
+
+def _emulated(cfg: BridgeConfig, gyro_source: str | None) -> BridgeConfig:
+    """Every transport emulated (simulate runs on the rig whatever the config says)."""
+    gyro = cfg.gyro
+    if gyro_source:
+        gyro = dataclasses.replace(gyro, source=gyro_source)
+    gyro = dataclasses.replace(gyro, transport=_GYRO_TRANSPORT[gyro.source])
+    return cfg.replace(robot=dataclasses.replace(cfg.robot, transport="emu:pioneer"),
+                       compass=dataclasses.replace(cfg.compass, transport="emu:i2c"), gyro=gyro)
+
+
+def format_summary(summary: dict[str, Any]) -> str:
+    lines = [f"route {summary['route']}, {summary['runs']} run(s), {summary['sim_time_s']:.1f} s simulated each",
+             f"{'mode':9} {'final err median':>17} {'p90':>8} {'heading RMSE med':>17} {'p90':>7} "
+             f"{'NEES mean':>10} {'95% band':>15}"]
+    for mode, m in summary["modes"].items():
+        fe, hr, ne = m["final_error_m"], m["heading_rmse_deg"], m["nees"]
+        lines.append(f"{mode:9} {fe['median'] * 100:14.1f} cm {fe['p90'] * 100:5.1f} cm {hr['median']:13.2f} deg "
+                     f"{hr['p90']:5.2f} {ne['mean']:10.2f}   [{ne['bounds'][0]:.2f}, {ne['bounds'][1]:.2f}]")
+    for mode in ("og", "ogc"):
+        cal = summary["modes"].get(mode, {}).get("calibration")
+        if not cal:
+            continue
+        lines.append(f"calibration ({mode}): name  estimate  sigma  truth  (medians over runs; rmse)")
+        for name, c in cal.items():
+            lines.append(f"  {name:13} {c['estimate']:+.5f} {c['sigma']:.5f} {c['truth']:+.5f}  rmse {c['rmse']:.5f}")
+    return "\n".join(lines)
+
+
+def _write_run(out_dir: Path, result: Any, records: list[dict[str, Any]]) -> None:
+    seed = result.spec.seed
+    with open(out_dir / f"estimates_seed{seed}.jsonl", "w", encoding="utf-8") as fh:
+        for rec in records:
+            fh.write(to_json_line(rec))
+    truth = result.trajectories.get("truth")
+    if truth is not None:
+        with open(out_dir / f"truth_seed{seed}.csv", "w", encoding="utf-8", newline="") as fh:
+            w = csv.writer(fh)
+            w.writerow(["t_s", "x_m", "y_m", "theta_rad"])
+            for row in truth:
+                w.writerow([f"{v:.9g}" for v in row])
+    with open(out_dir / f"metrics_seed{seed}.json", "w", encoding="utf-8") as fh:
+        json.dump({"seed": seed, "truth_calibration": result.truth_calibration, "metrics": result.metrics},
+                  fh, indent=2, default=lambda v: None if isinstance(v, float) and not math.isfinite(v) else v)
+
+
+def simulate_command(args: Any, cfg: BridgeConfig) -> int:
+    if args.runs < 1:
+        print("firmware-bridge: --runs must be >= 1", file=sys.stderr)
+        return 2
+    cfg = _emulated(cfg, args.gyro_source)
+    specs = [RunSpec(route=args.route, seed=args.seed + i, modes=tuple(args.modes), laps=args.laps,
+                     errors=args.errors, nonsystematic=not args.no_slip, compass_noise_deg=args.compass_noise_deg,
+                     config=cfg, capture_path=args.capture if i == 0 else None,
+                     keep_trajectories=bool(args.plot or args.out) and i == 0)
+             for i in range(args.runs)]
+    first_records: list[dict[str, Any]] = []
+    out_dir = Path(args.out) if args.out else None
+    if out_dir is not None:
+        out_dir.mkdir(parents=True, exist_ok=True)
+    # the first run in this process (it may capture, plot and write files), the rest on the pool
+    first = simulate_run(specs[0], on_record=first_records.append if out_dir is not None else None)
+    rest: list[Any] = []
+    if len(specs) > 1:
+        progress = None
+        if sys.stderr.isatty() and not args.json:
+            from tqdm import tqdm
+
+            bar = tqdm(total=len(specs) - 1, desc="runs", file=sys.stderr)
+
+            def progress(done: int, total: int) -> None:
+                bar.update(done - bar.n)
+        rest = simulate_many(specs[1:], workers=args.workers, progress=progress)
+    results = [first, *rest]
+    if out_dir is not None:
+        _write_run(out_dir, first, first_records)
+    summary = summarize(results)
+    if args.plot:
+        from firmware_bridge.plotting import plot_run
+
+        plot_run(first, args.plot)
+    if args.json:
+        print(json.dumps(summary, indent=2, default=lambda v: None))
+    else:
+        print(format_summary(summary))
+        if out_dir is not None:
+            json.dump(summary, open(out_dir / "summary.json", "w"), indent=2)
+    return 0
