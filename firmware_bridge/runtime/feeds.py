@@ -83,12 +83,14 @@ class GyroFeed:
         self.saturated = 0
 
     def push(self, sample: GyroSample) -> None:
+        """A saturated sample says only "faster than the range": it is counted, never integrated."""
         with self._lock:
-            self._integrator.add(sample.t_s, sample.rate_rad_s)
-            self.last_arrival_s = sample.t_s
             self.received += 1
             if sample.saturated:
                 self.saturated += 1
+                return
+            self._integrator.add(sample.t_s, sample.rate_rad_s)
+            self.last_arrival_s = sample.t_s
 
     def integrate(self, t0_s: float, t1_s: float) -> Any:
         with self._lock:
