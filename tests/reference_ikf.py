@@ -41,12 +41,19 @@ class ReferenceIKF:
         nis = y * y / S
         return S, y, nis
 
-    def _apply(self, H: np.ndarray, R: float, S: float, y: float):
+    def _apply(self, H: np.ndarray, R: float, S: float, y: float, C: np.ndarray | None = None):
+        """Kalman update; C = cov(x, v) when the measurement noise is correlated with the state.
+
+        With C: K = (P H^T + C) / S and P = (I - K H) P (I - K H)^T + K R K^T - (I - K H) C K^T - K C^T (I - K H)^T
+        (the Joseph form generalised to correlated noise).
+        """
         H = H.reshape(1, 9)
-        K = self.P @ H.T / S
+        C = np.zeros((9, 1)) if C is None else C.reshape(9, 1)
+        S = S + (H @ C)[0, 0] * 2
+        K = (self.P @ H.T + C) / S
         self.x = self.x + K[:, 0] * y
         I_KH = np.eye(9) - K @ H
-        self.P = I_KH @ self.P @ I_KH.T + K @ K.T * R
+        self.P = (I_KH @ self.P @ I_KH.T + K @ K.T * R - I_KH @ C @ K.T - K @ C.T @ I_KH.T)
         self._feedback()
 
     def _feedback(self):
@@ -78,7 +85,9 @@ class ReferenceIKF:
                 R = model.r_update_a(inc, cfg.noise)
                 S, y, nis = self._kalman(H, R, model.z_update_a(inc))
                 if nis <= cfg.gate_a_chi2:
-                    self._apply(H, R, S, y)
+                    C = np.zeros(9)
+                    C[[0, 1, 2, 6]] = model.cross_covariance_a(inc, cfg.noise)
+                    self._apply(H, R, S, y, C)
                     out["A"] = "applied"
                 else:
                     out["A"] = "rejected"

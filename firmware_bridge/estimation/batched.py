@@ -250,6 +250,14 @@ class BatchedIKF:
             s = (u[3] * h3 + u[4] * h4 + u[5] * h5 + u[7] * h7 + u[8] * h8
                  + noise.encoder_var_m2_per_m * (np.abs(sr) + np.abs(sl)) / (bb * bb)
                  + noise.gyro_arw_rad_per_rtsec ** 2 * dt_s)
+            # u = P H^T + C: rows (0, 1, 2, 6) of the state/measurement noise correlation (model.py)
+            gr_, gl_, _ = gcols
+            wr = vr / bb
+            wl = -vl / bb
+            u[0] += gr_[0] * wr + gl_[0] * wl
+            u[1] += gr_[1] * wr + gl_[1] * wl
+            u[2] += gr_[2] * wr + gl_[2] * wl
+            u[6] -= vg
             y = np.where(gyro, dth_o - dpsi, 0.0)
             nis = y * y / s
             accept = gyro & (nis <= cfg.gate_a_chi2)

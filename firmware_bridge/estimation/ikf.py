@@ -191,7 +191,12 @@ class IndirectKalmanFilter:
                 h3, h4, h5, h7, h8 = model.h_update_a_entries(inc)
                 h = np.array((h3, h4, h5, 0.0, h7, h8))
                 u = self.P[:, 3:9] @ h
-                s = float(h @ u[3:9]) + model.r_update_a(inc, noise)
+                s = float(h @ u[3:9]) + model.r_update_a(inc, noise)  # H C = 0: S needs no C term
+                c0, c1, c2, c6 = model.cross_covariance_a(inc, noise)
+                u[0] += c0  # u = P H^T + C (state/measurement noise correlation, model.py)
+                u[1] += c1
+                u[2] += c2
+                u[6] += c6
                 y = inc.dtheta_odo_rad - inc.dpsi_rad
                 nis_a = y * y / s
                 if nis_a <= cfg.gate_a_chi2:

@@ -53,6 +53,16 @@ direction: an errors-in-variables bias measured at ~7 mm of wheelbase over two
 laps. ``dS`` is uncorrelated with ``n_R - n_L`` for equal wheel travel, and the
 gyro noise is ten times smaller than the slip noise.
 
+The same wheel and gyro noises of this step drive the prediction (through G)
+and sit in z1, so the state and the measurement noise are correlated::
+
+    C = cov(x_k, v_k) = G diag(vR, vL, vg) g_z^T,   g_z = dz1/d(noise) = [1/B, -1/B, -1]
+
+(nonzero in rows 0, 1, 2, 6). Then ``K = (P H^T + C)/S``; ``S`` is unchanged
+because ``H1 C = 0`` (H1 is zero in rows 0, 1, 2, 6). Ignoring C leaves the
+heading random walk of the slip noise uncorrected although z1 measures it
+(the gyro saw the true rotation), and made og's NEES sit at the band's lower edge.
+
 Measurement B (fused heading vs compass)::
 
     z2 = wrap(theta_hat - theta_C),  H2 = e_2,
@@ -71,7 +81,7 @@ from .state import N_STATES
 
 __all__ = ["F_PATTERN", "G_PATTERN", "PARAM_ROWS", "transition_entries", "noise_entries",
            "noise_variances", "transition_matrix", "noise_matrix", "process_noise",
-           "h_update_a", "h_update_a_entries", "z_update_a", "r_update_a", "h_update_b", "r_update_b"]
+           "h_update_a", "h_update_a_entries", "cross_covariance_a", "z_update_a", "r_update_a", "h_update_b", "r_update_b"]
 
 #: (row, col) of F's non-identity entries, per kind, in the order transition_entries returns them
 F_PATTERN: dict[int, tuple[tuple[int, int], ...]] = {
@@ -182,6 +192,18 @@ def h_update_a(inc: Increments) -> np.ndarray:
     h = np.zeros(N_STATES)
     h[3], h[4], h[5], h[7], h[8] = h_update_a_entries(inc)
     return h
+
+
+def cross_covariance_a(inc: Increments, noise: NoiseConfig) -> tuple[float, float, float, float]:
+    """Rows (0, 1, 2, 6) of C = cov(x_k, v_k) for update A (kind 0: heading from odometry)."""
+    if inc.kind != KIND_ODOMETRY:
+        raise ValueError("update A needs the gyro increment (kind 0)")
+    vr, vl, vg = noise_variances(inc, noise)
+    g = noise_entries(inc)  # (0,R) (0,L) (1,R) (1,L) (2,R) (2,L) (6,g)
+    inv_b = 1.0 / inc.wheelbase_m
+    wr = vr * inv_b
+    wl = -vl * inv_b
+    return (g[0] * wr + g[1] * wl, g[2] * wr + g[3] * wl, g[4] * wr + g[5] * wl, -vg * g[6])
 
 
 def z_update_a(inc: Increments) -> float:

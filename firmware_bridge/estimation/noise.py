@@ -7,7 +7,10 @@ Where the numbers come from (``/shared/protocols`` notes, seed paper Table 1):
   i.e. an angle random walk of 0.05 deg/sqrt(s) = 8.73e-4 rad/sqrt(s).
 * Compass (CMPS03): accuracy about 3-4 deg, resolution 0.1 deg. The accuracy is
   dominated by slowly varying deviation (hard/soft iron, tilt), not white noise,
-  so the filter treats it as correlated: see ``compass_correlation_time_s``.
+  so the filter treats it as correlated: see ``compass_correlation_time_s``
+  (1 s: chosen with the synthetic Monte Carlo of tests/test_ikf_consistency.py,
+  a 2.5 deg hard-iron deviation plus 1 deg white noise, where 1-2 s keep the
+  ogc pose NEES inside its 95 % band; it is a tuning, not a datasheet figure).
 * Encoders: slip and tread noise, variance proportional to the distance rolled
   (the usual model, Chong & Kleeman); 1e-5 m^2 per metre (3 mm std per metre of
   travel per wheel) is an assumption for rubber tyres on a lab floor.
