@@ -274,3 +274,19 @@ def test_bad_inputs():
     d = r.to_dict()
     assert json.loads(json.dumps(d))["updates"] == {"A": "skipped", "B": "skipped"}
     assert len(d["cov_pose"]) == 3
+
+
+def test_benchmark_project_and_filterpy_agree():
+    """The benchmark's FilterPy twin of the model gives the same numbers (and its API is callable)."""
+    import importlib.util
+    from pathlib import Path
+
+    pytest.importorskip("filterpy")
+    path = Path(__file__).resolve().parents[1] / "benchmarks" / "bench_ikf.py"
+    spec = importlib.util.spec_from_file_location("bench_ikf", path)
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)
+    r = bench.bench_ikf_step(60)
+    assert r["max_diff"] < 1e-12 and r["filterpy_us"] > 0 and r["ratio"] > 0
+    rows = bench.bench_batched((1, 4), 5)
+    assert [row["n"] for row in rows] == [1, 4] and all(row["steps_per_s"] > 0 for row in rows)

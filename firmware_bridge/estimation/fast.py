@@ -41,7 +41,7 @@ _N_COLS = N_STATES + _N_NOISE + len(PARAM_ROWS)
 class Propagator:
     """Work arrays for ``P' = F P F^T + Q`` with F and Q given by their sparse entries."""
 
-    __slots__ = ("_templates", "_index", "_d", "_rates", "_dt_s")
+    __slots__ = ("_templates", "_index", "_gcol", "_d", "_rates", "_dt_s")
 
     def __init__(self, param_rw_var_per_s: tuple[float, ...]) -> None:
         if len(param_rw_var_per_s) != len(PARAM_ROWS):
@@ -49,6 +49,7 @@ class Propagator:
         self._rates = tuple(float(r) for r in param_rw_var_per_s)
         self._templates: dict[int, np.ndarray] = {}
         self._index: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        self._gcol = {kind: tuple(c for _, c in pattern) for kind, pattern in G_PATTERN.items()}
         for kind, f_pat in F_PATTERN.items():
             template = np.zeros((N_STATES, _N_COLS))
             template[:, :N_STATES] = np.eye(N_STATES)
@@ -72,11 +73,10 @@ class Propagator:
         m = self._templates[kind].copy()
         rows, cols = self._index[kind]
         std = (math.sqrt(noise_var[0]), math.sqrt(noise_var[1]), math.sqrt(noise_var[2]))
-        g_cols = G_PATTERN[kind]
-        m[rows, cols] = f_values + tuple(v * std[c] for (_, c), v in zip(g_cols, g_values))
+        m[rows, cols] = f_values + tuple([v * std[c] for c, v in zip(self._gcol[kind], g_values)])
         d = self._d
         d[:N_STATES, :N_STATES] = p
-        out = (m @ d) @ m.T
+        out = m.dot(d).dot(m.T)  # ndarray.dot: the least call overhead for 9x17 products
         out += out.T
         out *= 0.5
         return out
@@ -94,4 +94,5 @@ def scalar_update(p: np.ndarray, u: np.ndarray, s: float, innovation: float) -> 
     """
     k = u / s
     t = np.multiply.outer(k, u - (0.5 * s) * k)
-    return p - (t + t.T), k * innovation
+    t += t.T
+    return p - t, k * innovation

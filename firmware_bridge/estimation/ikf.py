@@ -49,6 +49,8 @@ from .state import N_STATES, PARAMETER_STATES
 __all__ = ["FilterConfig", "IndirectKalmanFilter", "StepResult", "MODES", "initial_covariance"]
 
 MODES = ("odometry", "gyro", "og", "ogc")
+# rows 0, 1, 2, 6 of C from (c0, c1, c2, c6, 0, 0): gather indices for a 9-vector
+_C_ORDER = np.array([0, 1, 2, 4, 4, 4, 3, 5, 5])
 
 
 @dataclass(frozen=True, slots=True)
@@ -142,6 +144,8 @@ class IndirectKalmanFilter:
         self.P = initial_covariance(config.noise, calibration)
         self._prop = Propagator(config.noise.parameter_rw_var_per_s())
         self._kind = KIND_GYRO_HEADING if config.mode == "gyro" else KIND_ODOMETRY
+        self._a_on = config.update_a_on
+        self._b_on = config.update_b_on
         self._compass_std_rad = math.radians(config.noise.compass_std_deg)
         self.compass_state = "ok"
         self._reject_since_s = math.nan
@@ -180,23 +184,21 @@ class IndirectKalmanFilter:
         noise = cfg.noise
         inc = propagate(self.nav, self._kind, dt_s, d_left_m, d_right_m, dpsi_rad, cfg.wheelbase_nominal_m)
         self._prop.set_dt(dt_s)
-        self.P = self._prop.predict(self.P, inc.kind, model.transition_entries(inc), model.noise_entries(inc),
-                                    model.noise_variances(inc, noise))
+        g_entries = model.noise_entries(inc)
+        variances = model.noise_variances(inc, noise)
+        self.P = self._prop.predict(self.P, inc.kind, model.transition_entries(inc), g_entries, variances)
         upd_a = upd_b = "off"
         nis_a = nis_b = None
-        if cfg.update_a_on:
+        if self._a_on:
             if dpsi_rad is None:
                 upd_a = "skipped"
             else:
                 h3, h4, h5, h7, h8 = model.h_update_a_entries(inc)
-                h = np.array((h3, h4, h5, 0.0, h7, h8))
-                u = self.P[:, 3:9] @ h
-                s = float(h @ u[3:9]) + model.r_update_a(inc, noise)  # H C = 0: S needs no C term
-                c0, c1, c2, c6 = model.cross_covariance_a(inc, noise)
-                u[0] += c0  # u = P H^T + C (state/measurement noise correlation, model.py)
-                u[1] += c1
-                u[2] += c2
-                u[6] += c6
+                h = np.array((0.0, 0.0, 0.0, h3, h4, h5, 0.0, h7, h8))
+                u = self.P.dot(h)
+                s = float(h.dot(u)) + model.r_update_a(inc, noise)  # H C = 0: S needs no C term
+                # u = P H^T + C, C = cov(state, measurement noise) in rows 0, 1, 2, 6 (model.py)
+                u += np.array(model.cross_covariance_a(inc, noise, g_entries, variances) + (0.0, 0.0))[_C_ORDER]
                 y = inc.dtheta_odo_rad - inc.dpsi_rad
                 nis_a = y * y / s
                 if nis_a <= cfg.gate_a_chi2:
@@ -207,7 +209,7 @@ class IndirectKalmanFilter:
                 else:
                     upd_a = "rejected"
                     self.counts["A_rejected"] += 1
-        if cfg.update_b_on:
+        if self._b_on:
             if compass_heading_rad is None:
                 upd_b = "skipped"
             else:

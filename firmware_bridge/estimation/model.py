@@ -194,12 +194,17 @@ def h_update_a(inc: Increments) -> np.ndarray:
     return h
 
 
-def cross_covariance_a(inc: Increments, noise: NoiseConfig) -> tuple[float, float, float, float]:
-    """Rows (0, 1, 2, 6) of C = cov(x_k, v_k) for update A (kind 0: heading from odometry)."""
+def cross_covariance_a(inc: Increments, noise: NoiseConfig, g: tuple[float, ...] | None = None,
+                       variances: tuple[float, float, float] | None = None) -> tuple[float, float, float, float]:
+    """Rows (0, 1, 2, 6) of C = cov(x_k, v_k) for update A (kind 0: heading from odometry).
+
+    ``g`` and ``variances`` may be passed when already computed (noise_entries, noise_variances).
+    """
     if inc.kind != KIND_ODOMETRY:
         raise ValueError("update A needs the gyro increment (kind 0)")
-    vr, vl, vg = noise_variances(inc, noise)
-    g = noise_entries(inc)  # (0,R) (0,L) (1,R) (1,L) (2,R) (2,L) (6,g)
+    vr, vl, vg = noise_variances(inc, noise) if variances is None else variances
+    if g is None:
+        g = noise_entries(inc)  # (0,R) (0,L) (1,R) (1,L) (2,R) (2,L) (6,g)
     inv_b = 1.0 / inc.wheelbase_m
     wr = vr * inv_b
     wl = -vl * inv_b
