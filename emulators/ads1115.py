@@ -49,6 +49,8 @@ class Ads1115Emulator(I2cDevice):
         self._lock = threading.RLock()
         self.conversions = 0
         self._timer: Any = None
+        self._config_cache: tuple[int, ads.Config] | None = None
+        self._inflight_cfg: ads.Config | None = None  # continuous conversion in progress
         self._reset()
 
     # -- state -----------------------------------------------------------------------
@@ -63,7 +65,11 @@ class Ads1115Emulator(I2cDevice):
 
     @property
     def config(self) -> ads.Config:
-        return ads.Config.decode(self._regs[ads.PTR_CONFIG])
+        raw = self._regs[ads.PTR_CONFIG]
+        cached = self._config_cache
+        if cached is None or cached[0] != raw:  # decode once per distinct register value
+            cached = self._config_cache = (raw, ads.Config.decode(raw))
+        return cached[1]
 
     def register(self, pointer: int) -> int:
         """Raw 16-bit value as a read would return it (for tests)."""
@@ -85,8 +91,8 @@ class Ads1115Emulator(I2cDevice):
 
     def _convert(self, cfg: ads.Config) -> None:
         pos, neg = ads.MUX_INPUTS[cfg.mux]
-        volts = self.input_v(pos) - self.input_v(neg)
-        self._regs[ads.PTR_CONVERSION] = ads.volts_to_code(volts, cfg.full_scale_v) & 0xFFFF
+        volts = self.input_v(pos) - (0.0 if neg is None else self.input_v(neg))
+        self._regs[ads.PTR_CONVERSION] = ads.volts_to_code(volts, ads.PGA_FS_V[cfg.pga]) & 0xFFFF
         self.conversions += 1
 
     # -- timing ------------------------------------------------------------------------
@@ -107,16 +113,20 @@ class Ads1115Emulator(I2cDevice):
     def _schedule_continuous(self) -> None:
         if self.clock is None or self._timer is not None:
             return
-        cfg = self.config  # settings captured at the start of this conversion
+        cfg = self._inflight_cfg = self.config  # settings captured at the start of this conversion
+        # one clock event per conversion: this is the hot path of a simulation (250-860 SPS)
+        self._timer = self.clock.call_at(self.clock.now() + 1.0 / ads.DATA_RATES_SPS[cfg.dr],
+                                         self._continuous_done)
 
-        def done() -> None:
-            with self._lock:
-                self._timer = None
-                self._convert(cfg)
-                if self.config.continuous:
-                    self._schedule_continuous()
-
-        self._timer = self.clock.call_at(self.clock.now() + cfg.conversion_time_s, done)
+    def _continuous_done(self) -> None:
+        with self._lock:
+            self._timer = None
+            cfg = self._inflight_cfg
+            if cfg is None:  # reset/close raced with the timer
+                return
+            self._convert(cfg)
+            if self.config.mode == 0:
+                self._schedule_continuous()
 
     # -- registers ----------------------------------------------------------------------
     def _read_register(self, pointer: int) -> int:

@@ -100,13 +100,19 @@ class SimClock:
     >>> _ = c.call_every(0.1, lambda: fired.append(round(c.now(), 3)))
     >>> c.sleep(0.35); fired
     [0.1, 0.2, 0.3]
+
+    The heap holds plain tuples ``(due_ns, seq, timer)`` so that ordering is
+    compared in C (``seq`` is unique, the timer itself is never compared); a
+    cancelled timer stays in the heap until it reaches the top and is dropped
+    there. Events fire in ``(due_ns, seq)`` order: by time, ties in scheduling
+    order (a periodic timer is re-scheduled, with a fresh ``seq``, as it fires).
     """
 
     simulated = True
 
     def __init__(self, start_s: float = 0.0) -> None:
         self._now_ns = _s_to_ns(start_s)
-        self._heap: list[_Timer] = []
+        self._heap: list[tuple[int, int, _Timer]] = []
         self._seq = itertools.count()
         self._running_callback = False
 
@@ -119,8 +125,10 @@ class SimClock:
 
     # -- scheduling ---------------------------------------------------------
     def call_at(self, t_s: float, fn: Callable[[], None]) -> TimerHandle:
-        timer = _Timer(max(_s_to_ns(t_s), self._now_ns), next(self._seq), fn)
-        heapq.heappush(self._heap, timer)
+        due_ns = max(int(round(t_s * 1e9)), self._now_ns)
+        seq = next(self._seq)
+        timer = _Timer(due_ns, seq, fn)
+        heapq.heappush(self._heap, (due_ns, seq, timer))
         return TimerHandle(timer)
 
     def call_every(self, period_s: float, fn: Callable[[], None], *, first_s: float | None = None) -> TimerHandle:
@@ -128,39 +136,69 @@ class SimClock:
             raise ValueError(f"period_s must be > 0, got {period_s!r}")
         period_ns = _s_to_ns(period_s)
         first_ns = self._now_ns + period_ns if first_s is None else max(_s_to_ns(first_s), self._now_ns)
-        timer = _Timer(first_ns, next(self._seq), fn, period_ns)
-        heapq.heappush(self._heap, timer)
+        seq = next(self._seq)
+        timer = _Timer(first_ns, seq, fn, period_ns)
+        heapq.heappush(self._heap, (first_ns, seq, timer))
         return TimerHandle(timer)
 
     def next_event_s(self) -> float | None:
         """Time of the next pending event, or None."""
-        while self._heap and self._heap[0].cancelled:
-            heapq.heappop(self._heap)
-        return self._heap[0].due_ns / 1e9 if self._heap else None
+        heap = self._heap
+        while heap and heap[0][2].cancelled:
+            heapq.heappop(heap)
+        return heap[0][0] / 1e9 if heap else None
 
     def _run_due(self, limit_ns: int) -> bool:
         """Fire the earliest event due at or before ``limit_ns``. Returns False if none."""
-        while self._heap and self._heap[0].cancelled:
-            heapq.heappop(self._heap)
-        if not self._heap or self._heap[0].due_ns > limit_ns:
-            return False
-        timer = heapq.heappop(self._heap)
-        self._now_ns = max(self._now_ns, timer.due_ns)
-        if timer.period_ns:
-            # Absolute schedule: the next call is one period after this one was due.
-            timer.due_ns += timer.period_ns
-            timer.seq = next(self._seq)
-            heapq.heappush(self._heap, timer)
-        timer.fn()
-        return True
+        heap = self._heap
+        while heap:
+            due_ns, _, timer = heap[0]
+            if timer.cancelled:
+                heapq.heappop(heap)
+                continue
+            if due_ns > limit_ns:
+                return False
+            if due_ns > self._now_ns:
+                self._now_ns = due_ns
+            period_ns = timer.period_ns
+            if period_ns:
+                # Absolute schedule: the next call is one period after this one was due.
+                due_ns += period_ns
+                timer.due_ns = due_ns
+                heapq.heapreplace(heap, (due_ns, next(self._seq), timer))
+            else:
+                heapq.heappop(heap)
+            timer.fn()
+            return True
+        return False
 
     # -- letting time pass --------------------------------------------------
     def advance_ns(self, dt_ns: int) -> None:
         if dt_ns < 0:
             raise ValueError("time cannot go backwards")
         target = self._now_ns + dt_ns
-        while self._run_due(target):
-            pass
+        # _run_due inlined: this loop fires every event of a simulation.
+        heap = self._heap
+        seq = self._seq
+        heappop = heapq.heappop
+        heapreplace = heapq.heapreplace
+        while heap:
+            due_ns, _, timer = heap[0]
+            if timer.cancelled:
+                heappop(heap)
+                continue
+            if due_ns > target:
+                break
+            if due_ns > self._now_ns:
+                self._now_ns = due_ns
+            period_ns = timer.period_ns
+            if period_ns:
+                due_ns += period_ns
+                timer.due_ns = due_ns
+                heapreplace(heap, (due_ns, next(seq), timer))
+            else:
+                heappop(heap)
+            timer.fn()
         self._now_ns = target
 
     def advance(self, seconds: float) -> None:
@@ -183,11 +221,12 @@ class SimClock:
         if predicate():
             return True
         deadline = None if timeout_s is None else self._now_ns + _s_to_ns(timeout_s)
+        limit = deadline if deadline is not None else (1 << 62)
+        run_due = self._run_due
         while True:
-            limit = deadline if deadline is not None else (1 << 62)
-            if not self._run_due(limit):
-                if deadline is not None:
-                    self._now_ns = max(self._now_ns, deadline)
+            if not run_due(limit):
+                if deadline is not None and deadline > self._now_ns:
+                    self._now_ns = deadline
                 return predicate()
             if predicate():
                 return True
