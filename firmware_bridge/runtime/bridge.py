@@ -90,7 +90,8 @@ class NavigationBridge:
                  sinks: SinkSet | None = None, limits: BridgeLimits | None = None,
                  link_state: Callable[[], str] = lambda: "connected",
                  on_record: Callable[[dict[str, Any]], None] | None = None,
-                 timing: TimingStats | None = None) -> None:
+                 timing: TimingStats | None = None,
+                 on_tick: Callable[[dict[str, Any]], None] | None = None) -> None:
         if not filters:
             raise ValueError("at least one filter is needed")
         self.clock = clock
@@ -102,6 +103,8 @@ class NavigationBridge:
         self.limits = limits or BridgeLimits()
         self.link_state = link_state
         self.on_record = on_record
+        #: called once per tick, before the filters step, with what the tick consumed (captures record it)
+        self.on_tick = on_tick
         self.timing = timing or TimingStats()
         self.health = _Health()
         self.last_records: dict[str, dict[str, Any]] = {}
@@ -139,6 +142,7 @@ class NavigationBridge:
             compass = self.compass.take_fresh(now, self.limits.compass_stale_after_s)
         heading = compass.heading_rad if compass is not None else None
         if inc is None or not inc.t1_s > inc.t0_s:
+            self._tick_info(tick, now, link, inc, None, compass)
             self._emit_held(tick, link)
             return
         dt = inc.t1_s - inc.t0_s
@@ -146,6 +150,7 @@ class NavigationBridge:
             # after a link gap: the increment is real motion but no gyro interval can be trusted over it
             self.counts["long_intervals"] += 1
         dpsi = self._gyro_increment(inc.t0_s, inc.t1_s)
+        self._tick_info(tick, now, link, inc, dpsi, compass)
         self.counts["fused"] += 1
         link_ok = link == "connected"
         for mode, f in self.filters.items():
@@ -154,6 +159,11 @@ class NavigationBridge:
                                      valid=link_ok)
             self._out(mode, rec)
         self.timing.latency_s.add(max(0.0, self.clock.now() - inc.arrived_s))
+
+    def _tick_info(self, tick: Tick, now: float, link: str, inc: Any, dpsi: float | None, compass: Any) -> None:
+        if self.on_tick is not None:
+            self.on_tick({"index": tick.index, "now": now, "link": link, "health": self.health.state,
+                          "inc": inc, "dpsi": dpsi, "compass": compass})
 
     def _gyro_increment(self, t0: float, t1: float) -> float | None:
         if self.gyro is None or self.health.state.get("gyro") != "ok":

@@ -127,7 +127,7 @@ def run_daemon(cfg: BridgeConfig, *, duration_s: float | None = None, out: str |
         from firmware_bridge.capture.session import CaptureSession
 
         capture = CaptureSession(capture_file, clock=clock, threaded=True, max_bytes=cfg.capture.max_bytes or None,
-                                 can_log=cfg.capture.can_log or None)
+                                 can_log=cfg.capture.can_log or None, config=cfg)
     station = build_station(cfg, clock, rig=rig, sinks=sinks, capture=capture, calibration=calibration)
     started = clock.now()
     exit_code = 0

@@ -110,7 +110,7 @@ def simulate_run(spec: RunSpec, *, on_record: Callable[[dict[str, Any]], None] |
     if spec.capture_path:
         from firmware_bridge.capture.session import CaptureSession
 
-        capture = CaptureSession(spec.capture_path, clock=clock, threaded=False)
+        capture = CaptureSession(spec.capture_path, clock=clock, threaded=False, config=cfg)
     station = build_station(cfg, clock, modes=list(spec.modes), rig=rig, on_record=keep, capture=capture)
     try:
         station.start_readers_simulated()

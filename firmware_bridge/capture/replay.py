@@ -1,0 +1,578 @@
+"""Replay a capture through the same codecs, drivers, feeds, bridge and filters, on a simulated clock.
+
+::
+
+    pcapng records, in file order
+      pioneer  in  -> ReplayStream.feed -> PioneerRobot.service()  (real P2OS decoder + state machine;
+                      out records are what the live driver sent: not fed, its replies are discarded)
+      i2c-1    w/r -> ReplayBus answers the driver's read with the recorded read record
+                      (paired by address: write [reg] then read [n]); failed calls re-raise their errno
+      can0     in  -> CanAdcGyroSource.handle_message
+      events       -> session (clock <-> capture time), ticks (gyro null, start), tick, ...
+                             |
+      samples -> staged per sensor -> released into the real feeds up to what the live tick had
+                 (encoder reference counter, gyro samples pushed, compass readings pushed)
+                             |
+      tick event -> NavigationBridge.tick at the recorded instant and index -> records
+
+The clock is set to each record's time before it is delivered, so every sample
+gets the stamp it got live. On a simulated capture that is exact (the tap and
+the driver read the same SimClock instant), and replay recomputes everything:
+the estimates are identical to the live run's. On a real-time capture the tap
+stamps a chunk a few microseconds before the driver does; replay then uses the
+recorded consumption of each tick (encoder and compass stamps, gyro increment,
+health, link) and reports in ``stats`` how far its own recomputation was off.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import errno
+import logging
+import math
+import re
+import time
+from collections import Counter, deque
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from firmware_bridge.capture import linktypes as lt
+from firmware_bridge.capture.reader import read_capture
+from firmware_bridge.config import BridgeConfig, CompassConfig, GyroConfig, RobotConfig, SchedulerConfig
+from firmware_bridge.devices.samples import EncoderSample
+from firmware_bridge.errors import BridgeError, CaptureError
+from firmware_bridge.runtime.bridge import NavigationBridge
+from firmware_bridge.runtime.clock import SimClock
+from firmware_bridge.runtime.scheduler import Tick
+from firmware_bridge.transport.base import ByteStream
+
+__all__ = ["ReplayResult", "ReplayStream", "ReplayBus", "CaptureReplay", "replay_capture"]
+
+log = logging.getLogger(__name__)
+
+_ADDR_RE = re.compile(r" at 0x([0-9a-fA-F]{2})")
+_EVENT_ERRNO = {lt.I2C_EVENT_NACK: errno.EREMOTEIO, lt.I2C_EVENT_TIMEOUT: errno.ETIMEDOUT,
+                lt.I2C_EVENT_BUS_ERROR: errno.EIO}
+_MAX_STAGED = 100_000
+_RESET = object()
+
+
+@dataclass
+class ReplayResult:
+    """What a replay produced: records per mode, counts, warnings."""
+
+    records: int = 0
+    ticks: int = 0
+    duration_s: float = 0.0  # span of capture time covered
+    wall_s: float = 0.0
+    final: dict[str, dict[str, Any]] = field(default_factory=dict)  # last record per mode
+    stats: Counter[str] = field(default_factory=Counter)
+    warnings: list[str] = field(default_factory=list)
+    exact: bool = True  # recomputed everything (simulated capture) rather than using recorded consumption
+
+    @property
+    def x_realtime(self) -> float:
+        return self.duration_s / self.wall_s if self.wall_s > 0 else math.inf
+
+
+class ReplayStream(ByteStream):
+    """The robot's port in a replay: inbound bytes are fed from the capture, writes are discarded."""
+
+    def __init__(self, port: str = "replay:pioneer") -> None:
+        super().__init__(port, timeout=0.0)
+        self._buf = bytearray()
+        self.written = 0
+
+    def feed(self, data: bytes) -> None:
+        self._buf += data
+
+    def reopen(self) -> ReplayStream:
+        self._closed = False
+        return self
+
+    def _read_internal(self, size: int, timeout: float | None) -> bytes:
+        out = bytes(self._buf[:size])
+        del self._buf[:size]
+        return out
+
+    def _write_internal(self, data: bytes) -> None:
+        self.written += len(data)
+
+    def _in_waiting_internal(self) -> int:
+        return len(self._buf)
+
+
+class ReplayBus:
+    """An smbus2-shaped bus answering each register read with the recorded one.
+
+    :meth:`expect` arms it with (address, register, data) before the driver's
+    call; a call that does not match (another address, register or length) is
+    counted in ``mismatches`` and fails with EIO, as a bus error would.
+    """
+
+    def __init__(self) -> None:
+        self._answer: tuple[int, int | None, bytes] | None = None
+        self._failure: tuple[int, int] | None = None
+        self.mismatches = 0
+        self.unused = 0
+
+    def expect(self, address: int, register: int | None, data: bytes) -> None:
+        if self._answer is not None:
+            self.unused += 1
+        self._answer = (address, register, data)
+
+    def fail(self, address: int, err: int) -> None:
+        self._failure = (address, err)
+
+    def done(self) -> None:
+        if self._answer is not None:
+            self.unused += 1
+        self._answer = self._failure = None
+
+    def read_i2c_block_data(self, i2c_addr: int, register: int, length: int, force: bool | None = None) -> list[int]:
+        if self._failure is not None and self._failure[0] == i2c_addr:
+            _, err = self._failure
+            self._failure = None
+            raise OSError(err, f"recorded failure at 0x{i2c_addr:02x}")
+        ans, self._answer = self._answer, None
+        if ans is None or ans[0] != i2c_addr or (ans[1] is not None and ans[1] != register) or len(ans[2]) != length:
+            self.mismatches += 1
+            raise OSError(errno.EIO, f"replay: no recorded read of {length} bytes at 0x{i2c_addr:02x} reg {register}")
+        return list(ans[2])
+
+    def read_byte_data(self, i2c_addr: int, register: int, force: bool | None = None) -> int:
+        return self.read_i2c_block_data(i2c_addr, register, 1)[0]
+
+    def write_i2c_block_data(self, i2c_addr: int, register: int, data: list[int], force: bool | None = None) -> None:
+        """Writes went to the device live; in a replay there is nothing to write to."""
+
+    def write_byte_data(self, i2c_addr: int, register: int, value: int, force: bool | None = None) -> None:
+        """See :meth:`write_i2c_block_data`."""
+
+    def close(self) -> None:
+        """Nothing to release."""
+
+
+class _ReplayClock(SimClock):
+    """A SimClock whose ``now()`` can be pinned to a recorded float (a tick's exact instant)."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.pinned_s: float | None = None
+
+    def now(self) -> float:
+        pinned = self.pinned_s
+        return pinned if pinned is not None else self._now_ns / 1e9
+
+    def set_ns(self, t_ns: int) -> None:
+        self.pinned_s = None
+        if t_ns > self._now_ns:
+            self.advance_ns(t_ns - self._now_ns)
+
+
+class _ReplayBridge(NavigationBridge):
+    """The bridge, optionally told the live tick's health, link and gyro increment (real-time captures)."""
+
+    forced: dict[str, Any] | None = None
+    dpsi_max_diff_rad: float = 0.0
+    dpsi_disagreements: int = 0
+
+    def _update_health(self, now: float, link: str) -> None:
+        forced = self.forced
+        health = forced.get("health") if forced is not None else None
+        if not isinstance(health, dict):
+            super()._update_health(now, link)
+            return
+        for device, state in health.items():
+            self.health.set(str(device), str(state))
+
+    def _gyro_increment(self, t0: float, t1: float) -> float | None:
+        mine = super()._gyro_increment(t0, t1)
+        if self.forced is None or "dpsi" not in self.forced:
+            return mine
+        rec = self.forced["dpsi"]
+        rec = float(rec) if isinstance(rec, int | float) and math.isfinite(rec) else None
+        if (mine is None) != (rec is None):
+            self.dpsi_disagreements += 1
+        elif mine is not None and rec is not None:
+            self.dpsi_max_diff_rad = max(self.dpsi_max_diff_rad, abs(mine - rec))
+        return rec
+
+
+def _section(cls: type, data: Any, fallback: Any) -> Any:
+    if not isinstance(data, dict):
+        return fallback
+    names = {f.name for f in dataclasses.fields(cls)}
+    try:
+        return cls(**{k: v for k, v in data.items() if k in names})
+    except (TypeError, ValueError) as exc:
+        raise CaptureError(f"recorded {cls.__name__} is not usable: {exc}") from None
+
+
+def device_config(cfg: BridgeConfig, recorded: Any) -> BridgeConfig:
+    """``cfg`` with the robot, compass, gyro and scheduler sections the capture recorded."""
+    if not isinstance(recorded, dict):
+        return cfg
+    return cfg.replace(robot=_section(RobotConfig, recorded.get("robot"), cfg.robot),
+                       compass=_section(CompassConfig, recorded.get("compass"), cfg.compass),
+                       gyro=_section(GyroConfig, recorded.get("gyro"), cfg.gyro),
+                       scheduler=_section(SchedulerConfig, recorded.get("scheduler"), cfg.scheduler))
+
+
+def _first_session(path: str | Path) -> dict[str, Any] | None:
+    """The session event, which the writer puts right after the interface blocks."""
+    reader = read_capture(path)
+    try:
+        for i, rec in enumerate(reader):
+            if isinstance(rec.payload, dict) and rec.payload.get("kind") == "session":
+                return {**rec.payload, "_t_ns": rec.t_ns}
+            if i > 16:
+                break
+    except CaptureError:
+        raise
+    return None
+
+
+class CaptureReplay:
+    """One replay of one capture file (see the module docstring)."""
+
+    def __init__(self, path: str | Path, cfg: BridgeConfig, *, modes: list[str] | None = None,
+                 on_record: Callable[[dict[str, Any]], None] | None = None,
+                 on_sample: Callable[[str, Any, bool], None] | None = None,
+                 use_recorded: bool | None = None, realtime: bool = False,
+                 progress: Callable[[int], None] | None = None, build_filters: bool = True) -> None:
+        self.path = str(path)
+        self.on_record = on_record
+        self.on_sample = on_sample
+        self.realtime = realtime
+        self.progress = progress
+        self.result = ReplayResult()
+        session = _first_session(path)
+        if session is None:
+            self.result.warnings.append(f"{self.path}: no session event; times start at the first record "
+                                        "and devices are decoded with the given config")
+        self._offset_ns: int | None = None if session is None else int(session["clock_ns"]) - int(session["_t_ns"])
+        simulated = bool(session.get("simulated")) if session else False
+        self.use_recorded = (not simulated) if use_recorded is None else use_recorded
+        self.result.exact = not self.use_recorded
+        self.cfg = device_config(cfg, session.get("config") if session else None)
+        self.clock = _ReplayClock()
+        self._build(modes or [cfg.filter.mode], build_filters)
+
+    # -- assembly (the same parts build_station makes, on replay transports) --------------
+    def _build(self, modes: list[str], build_filters: bool) -> None:
+        from firmware_bridge.devices.pioneer import PioneerRobot
+        from firmware_bridge.devices.robot_params import P2DX
+        from firmware_bridge.estimation.ikf import IndirectKalmanFilter
+        from firmware_bridge.runtime.assembly import filter_config_from
+        from firmware_bridge.runtime.bridge import BridgeLimits
+        from firmware_bridge.runtime.feeds import CompassFeed, EncoderFeed
+
+        cfg, clock = self.cfg, self.clock
+        try:
+            params = dataclasses.replace(P2DX, ticks_per_mm=cfg.robot.ticks_per_mm)
+            self.stream = ReplayStream()
+            self.robot = PioneerRobot(self.stream, clock, params, sync_timeout_s=cfg.robot.sync_timeout_s,
+                                      link_timeout_s=cfg.robot.link_timeout_s,
+                                      pulse_period_s=cfg.robot.pulse_period_s,
+                                      encoder_mode=2 if cfg.robot.encoder_stream else 0,
+                                      gyro=cfg.gyro.enabled and cfg.gyro.source == "gyropac",
+                                      reopen=self.stream.reopen)
+            self.bus = ReplayBus()
+            self.compass = None
+            self.compass_feed: CompassFeed | None = None
+            if cfg.compass.enabled:
+                from firmware_bridge.devices.cmps03 import Cmps03Compass
+
+                offset = None if cfg.compass.heading_offset_deg == "auto" else float(cfg.compass.heading_offset_deg)
+                self.compass = Cmps03Compass(self.bus, clock, address=cfg.compass.address, port_name="replay",
+                                             period_s=cfg.compass.period_s, stale_after_s=cfg.compass.stale_after_s,
+                                             heading_offset_deg=offset)
+                self.compass_feed = CompassFeed()
+            self.gyro_source, self.gyro_feed = self._build_gyro()
+        except (TypeError, ValueError) as exc:
+            raise CaptureError(f"the recorded device settings are not usable: {exc}", path=self.path) from None
+        self.encoders = EncoderFeed()
+        self._enc_q: deque[Any] = deque(maxlen=_MAX_STAGED)
+        self._gyro_q: deque[Any] = deque(maxlen=_MAX_STAGED)
+        self._comp_q: deque[Any] = deque(maxlen=_MAX_STAGED)
+        self._ticking = False
+        self._last_state = self.robot.state
+        self.robot.add_listener(self._on_robot_sample)
+        if self.gyro_source is not None:
+            self.gyro_source.add_listener(self._on_gyro_sample)
+            if cfg.gyro.source == "gyropac":
+                self.robot.add_listener(self.gyro_source.listener)
+        self.bridge: _ReplayBridge | None = None
+        if build_filters:
+            filters = {m: IndirectKalmanFilter(filter_config_from(cfg, m)) for m in modes}
+            limits = BridgeLimits(gyro_stale_after_s=cfg.gyro.stale_after_s,
+                                  compass_stale_after_s=cfg.compass.stale_after_s)
+            self.bridge = _ReplayBridge(clock=clock, filters=filters, encoders=self.encoders, gyro=self.gyro_feed,
+                                        compass=self.compass_feed, limits=limits, link_state=self._link,
+                                        on_record=self._out)
+        self._forced_link: str | None = None
+        self.period_s = 1.0 / cfg.scheduler.rate_hz
+        self.robot.start()
+
+    def _build_gyro(self) -> tuple[Any, Any]:
+        cfg = self.cfg
+        if not cfg.gyro.enabled:
+            return None, None
+        from firmware_bridge.devices import gyro_sources as gs
+        from firmware_bridge.devices.crs03 import ADC10_5V, ADC12_5V, ADS1115_6V144, AdcSpec
+        from firmware_bridge.devices.gyro_integrator import GyroIntegrator
+        from firmware_bridge.runtime.assembly import _gyro_model
+        from firmware_bridge.runtime.feeds import GyroFeed
+
+        feed = GyroFeed(GyroIntegrator(max_gap_s=cfg.gyro.stale_after_s))
+        if cfg.gyro.source == "i2c-adc":
+            from firmware_bridge.devices.ads1115 import Ads1115
+
+            self.adc = Ads1115(self.bus, address=cfg.gyro.address, port_name="replay")
+            spec = ADS1115_6V144 if cfg.gyro.adc_full_scale_v == 6.144 else \
+                AdcSpec(16, True, cfg.gyro.adc_full_scale_v, name="ads1115")
+            src = gs.I2cAdcGyroSource(self.adc, _gyro_model(cfg, spec), self.clock, rate_hz=cfg.gyro.rate_hz,
+                                      stale_after_s=cfg.gyro.stale_after_s, start=False)
+        elif cfg.gyro.source == "can-adc":
+            src = gs.CanAdcGyroSource(None, _gyro_model(cfg, ADC12_5V), self.clock, mode="poll",
+                                      stale_after_s=cfg.gyro.stale_after_s)
+        else:
+            src = gs.GyroPacSource(_gyro_model(cfg, ADC10_5V, sign=-1), self.clock,
+                                   stale_after_s=max(cfg.gyro.stale_after_s, 0.35))
+        return src, feed
+
+    # -- samples -> staging -> feeds --------------------------------------------------------
+    def _link(self) -> str:
+        return self._forced_link if self._forced_link is not None else self.robot.state
+
+    def _on_robot_sample(self, sample: Any) -> None:
+        if isinstance(sample, EncoderSample):
+            self._enc_q.append(sample)
+            if self.on_sample is not None:
+                self.on_sample("encoder", sample, self._ticking)
+
+    def _on_gyro_sample(self, sample: Any) -> None:
+        self._gyro_q.append(sample)
+        if self.on_sample is not None:
+            self.on_sample("gyro", sample, self._ticking)
+
+    def _on_compass_sample(self, sample: Any) -> None:
+        self._comp_q.append(sample)
+        if self.on_sample is not None:
+            self.on_sample("compass", sample, self._ticking)
+
+    def _release_all(self) -> None:
+        while self._enc_q:
+            item = self._enc_q.popleft()
+            self.encoders.reset_reference() if item is _RESET else self.encoders.push(item)
+        if self.gyro_feed is not None:
+            while self._gyro_q:
+                self.gyro_feed.push(self._gyro_q.popleft())
+        if self.compass_feed is not None:
+            while self._comp_q:
+                self.compass_feed.push(self._comp_q.popleft())
+
+    def _release_for_tick(self, ev: dict[str, Any]) -> None:
+        enc = ev.get("enc")
+        target = int(enc[0]) if enc else -1
+        q = self._enc_q
+        while q and (q[0] is _RESET or q[0].counter <= target):
+            item = q.popleft()
+            if item is _RESET:
+                self.encoders.reset_reference()
+                continue
+            if self.use_recorded and item.counter == target:
+                item = dataclasses.replace(item, t_s=float(enc[1]))
+            self.encoders.push(item)
+        if self.gyro_feed is not None:
+            n = int(ev.get("gyro_n", 0))
+            while self._gyro_q and self.gyro_feed.received < n:
+                self.gyro_feed.push(self._gyro_q.popleft())
+        if self.compass_feed is not None:
+            n = int(ev.get("comp_n", 0))
+            comp = ev.get("comp")
+            while self._comp_q and self.compass_feed.received < n:
+                s = self._comp_q.popleft()
+                if self.use_recorded and comp and s.counter == int(comp[0]):
+                    s = dataclasses.replace(s, t_s=float(comp[1]))
+                self.compass_feed.push(s)
+
+    # -- records ---------------------------------------------------------------------------
+    def _out(self, rec: dict[str, Any]) -> None:
+        self.result.records += 1
+        self.result.final[rec["mode"]] = rec
+        if self.on_record is not None:
+            self.on_record(rec)
+
+    def _on_serial(self, rec: Any) -> None:
+        if rec.direction != "in":
+            return
+        self.stream.feed(rec.payload.data)
+        self.robot.service()
+        state = self.robot.state
+        if state != self._last_state:
+            if state == "connected":
+                self._enc_q.append(_RESET)
+            self._last_state = state
+
+    def _on_i2c(self, rec: Any, pending: dict[int, int]) -> None:
+        p = rec.payload
+        if isinstance(p, lt.I2cEvent):
+            m = _ADDR_RE.search(rec.comment or "")
+            if m is None:
+                self.result.stats["i2c_events_unattributed"] += 1
+                return
+            addr = int(m.group(1), 16)
+            err = next((e for bit, e in _EVENT_ERRNO.items() if p.flags & bit), errno.EIO)
+            self.result.stats["i2c_errors"] += 1
+            pending.pop(addr, None)
+            self.bus.fail(addr, err)
+            self._read_device(addr)
+            self.bus.done()
+            return
+        if not p.is_read:
+            if len(p.data) == 1:
+                pending[p.address] = p.data[0]
+            return
+        self.bus.expect(p.address, pending.pop(p.address, None), p.data)
+        self._read_device(p.address)
+        self.bus.done()
+
+    def _read_device(self, addr: int) -> None:
+        if self.compass is not None and addr == self.cfg.compass.address:
+            sample = self.compass._read_once()  # one recorded attempt = one attempt of poll()
+            if not isinstance(sample, str):
+                self._on_compass_sample(sample)
+        elif self.cfg.gyro.enabled and self.cfg.gyro.source == "i2c-adc" and addr == self.cfg.gyro.address:
+            self.gyro_source.read_once()
+        else:
+            self.result.stats["i2c_other_device"] += 1
+
+    def _on_can(self, rec: Any) -> None:
+        if rec.direction == "out" or self.cfg.gyro.source != "can-adc" or self.gyro_source is None:
+            return
+        import can
+
+        f = rec.payload
+        msg = can.Message(arbitration_id=f.arbitration_id, data=f.data, is_extended_id=f.is_extended,
+                          is_remote_frame=f.is_remote, is_error_frame=f.is_error, is_fd=f.is_fd,
+                          dlc=f.dlc if f.is_remote and f.dlc is not None else len(f.data), check=False)
+        self.gyro_source.handle_message(msg)
+
+    def _on_event(self, ev: dict[str, Any]) -> None:
+        kind = ev.get("kind")
+        if kind == "ticks":
+            self._release_all()
+            null_v = ev.get("null_v")
+            if self.gyro_source is not None and isinstance(null_v, int | float):
+                self.gyro_source.model.null_v = float(null_v)
+            if self.gyro_feed is not None:
+                self.gyro_feed.discard_before(self.clock.now())
+            self.encoders.reset_reference()
+            self._ticking = True
+        elif kind == "tick":
+            self._tick(ev)
+
+    def _tick(self, ev: dict[str, Any]) -> None:
+        self._release_for_tick(ev)
+        self.result.ticks += 1
+        if self.bridge is None:
+            return
+        now = float(ev["now"])
+        if not math.isfinite(now):
+            raise ValueError(f"tick instant {now} is not finite")
+        self.clock.pinned_s = now
+        if self.use_recorded:
+            self.bridge.forced = ev
+            self._forced_link = str(ev.get("link", "connected"))
+        try:
+            self.bridge.tick(Tick(int(ev["i"]), now, now, self.period_s))
+        finally:
+            self.clock.pinned_s = None
+
+    # -- the loop ------------------------------------------------------------------------------
+    def run(self) -> ReplayResult:
+        res = self.result
+        reader = read_capture(self.path)
+        pending: dict[int, int] = {}
+        handlers: dict[tuple[str, int], Callable[[Any], None] | None] = {}
+        first_ns = last_ns = None
+        wall0 = time.perf_counter()
+        n = 0
+        try:
+            for rec in reader:
+                n += 1
+                if self.progress is not None and n % 4096 == 0:
+                    self.progress(n)
+                if rec.error is not None:
+                    res.stats["undecodable_records"] += 1
+                    continue
+                if self._offset_ns is None:
+                    self._offset_ns = -rec.t_ns
+                t_ns = rec.t_ns + self._offset_ns
+                if first_ns is None:
+                    first_ns = rec.t_ns
+                last_ns = rec.t_ns
+                if self.realtime:
+                    ahead = (rec.t_ns - first_ns) / 1e9 - (time.perf_counter() - wall0)
+                    if ahead > 0:
+                        time.sleep(ahead)
+                key = (rec.interface, rec.linktype)
+                handler = handlers.get(key, ...)
+                if handler is ...:
+                    handler = handlers[key] = self._handler_for(rec, pending)
+                if handler is None:
+                    res.stats["ignored_records"] += 1
+                    continue
+                if t_ns > self.clock._now_ns:
+                    self.clock.set_ns(t_ns)
+                try:
+                    handler(rec)
+                except (BridgeError, ValueError, TypeError, KeyError, IndexError, OverflowError) as exc:
+                    res.stats["bad_records"] += 1
+                    if res.stats["bad_records"] <= 5:
+                        res.warnings.append(f"{rec.file} at offset {rec.offset}: record not replayed: {exc!r}")
+        except CaptureError as exc:
+            if res.ticks == 0 and n <= 1:
+                raise
+            res.warnings.append(f"stopped early: {exc}")
+        res.warnings.extend(reader.warnings)
+        res.wall_s = time.perf_counter() - wall0
+        if first_ns is not None and last_ns is not None:
+            res.duration_s = (last_ns - first_ns) / 1e9
+        res.stats["i2c_mismatches"] += self.bus.mismatches
+        res.stats["i2c_unused_reads"] += self.bus.unused
+        if self.bridge is not None and self.use_recorded:
+            res.stats["dpsi_disagreements"] += self.bridge.dpsi_disagreements
+            res.stats["dpsi_max_diff_nrad"] += round(self.bridge.dpsi_max_diff_rad * 1e9)
+        for k, v in self.robot.decoder.stats.items():
+            if k != "frames" and v:
+                res.stats[f"p2os_{k}"] += v
+        if res.ticks == 0:
+            res.warnings.append(f"{self.path}: no recorded ticks (the run ended or was killed before they started)")
+        return res
+
+    def _handler_for(self, rec: Any, pending: dict[int, int]) -> Callable[[Any], None] | None:
+        lt_ = rec.linktype
+        if lt_ == lt.LINKTYPE_RTAC_SERIAL:
+            return self._on_serial
+        if lt_ == lt.LINKTYPE_I2C_LINUX:
+            return lambda r: self._on_i2c(r, pending)
+        if lt_ == lt.LINKTYPE_CAN_SOCKETCAN:
+            return self._on_can
+        if lt_ == lt.LINKTYPE_WIRESHARK_UPPER_PDU:
+            return lambda r: self._on_event(r.payload) if isinstance(r.payload, dict) else None
+        self.result.warnings.append(f"interface {rec.interface!r} (link type {lt_}) is not replayed")
+        return None
+
+
+def replay_capture(path: str | Path, cfg: BridgeConfig, *, modes: list[str] | None = None,
+                   on_record: Callable[[dict[str, Any]], None] | None = None,
+                   use_recorded: bool | None = None, realtime: bool = False,
+                   progress: Callable[[int], None] | None = None) -> ReplayResult:
+    """Replay ``path`` (a pcapng capture, rotated successors included) and return the result."""
+    return CaptureReplay(path, cfg, modes=modes, on_record=on_record, use_recorded=use_recorded,
+                         realtime=realtime, progress=progress).run()
