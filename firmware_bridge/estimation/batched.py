@@ -36,6 +36,7 @@ _OFF, _SKIPPED, _APPLIED, _REJECTED, _RESET = range(5)
 _ROWS = (0, 1, 2, 6)
 _PARAM_ROWS = (3, 4, 5, 7, 8)
 _IDX_R = np.array(_ROWS)
+_FEEDBACK_SIGN = np.array([1.0, 1.0, 1.0, -1.0, -1.0, -1.0, 1.0, -1.0, -1.0])[:, None]
 
 
 def _wrap(a: np.ndarray) -> np.ndarray:
@@ -52,16 +53,13 @@ class BatchedIKF:
         self.n = n
         self.config = config
         cal = calibration if calibration is not None else Calibration()
-        full = np.full
-        self.x_m = full(n, float(pose[0]))
-        self.y_m = full(n, float(pose[1]))
-        self.theta_rad = full(n, float(pose[2]))
-        self.theta_gyro_rad = full(n, float(pose[2]))
-        self.eps_r = full(n, cal.eps_r)
-        self.eps_l = full(n, cal.eps_l)
-        self.b_m = full(n, cal.b_m)
-        self.eps_g = full(n, cal.eps_g)
-        self.bias_g_rad_s = full(n, cal.bias_g_rad_s)
+        # the nav states of all filters in one (9, N) array, rows in error-state order, so that
+        # the feedback is one vector operation; the named attributes are views of its rows
+        self._nav = np.empty((9, n))
+        self._nav[:] = np.array([pose[0], pose[1], pose[2], cal.eps_r, cal.eps_l, cal.b_m, pose[2], cal.eps_g,
+                                 cal.bias_g_rad_s], dtype=float)[:, None]
+        (self.x_m, self.y_m, self.theta_rad, self.eps_r, self.eps_l, self.b_m, self.theta_gyro_rad, self.eps_g,
+         self.bias_g_rad_s) = self._nav
         p0 = initial_covariance(config.noise, calibration)
         self.P = np.repeat(p0[:, :, None], n, axis=2)
         self._outer = np.empty_like(self.P)
@@ -75,20 +73,17 @@ class BatchedIKF:
 
     # -- helpers -----------------------------------------------------------------------------------
     def _feedback(self, dx: np.ndarray) -> None:
-        self.x_m -= dx[0]
-        self.y_m -= dx[1]
-        self.theta_rad -= dx[2]
-        self.eps_r += dx[3]
-        self.eps_l += dx[4]
-        self.b_m += dx[5]
-        self.theta_gyro_rad -= dx[6]
-        self.eps_g += dx[7]
-        self.bias_g_rad_s += dx[8]
+        """Pose/heading errors are subtracted, parameter residuals added (state.py)."""
+        self._nav -= _FEEDBACK_SIGN * dx
 
     def _update(self, u: np.ndarray, s: np.ndarray, y: np.ndarray, mask: np.ndarray) -> None:
         """P -= c c^T with c = u / sqrt(s) where mask; error estimate K y fed back."""
-        w = np.where(mask, 1.0, 0.0)
-        c = u * (np.sqrt(w / s))
+        if mask.all():
+            w = 1.0
+            c = u / np.sqrt(s)
+        else:
+            w = np.where(mask, 1.0, 0.0)
+            c = u * (np.sqrt(w / s))
         # preallocated (9, 9, N) buffer: a fresh 81*N array per update would cost page faults
         np.multiply(c[:, None, :], c[None, :, :], out=self._outer)
         self.P -= self._outer
@@ -284,6 +279,10 @@ class BatchedIKF:
         accept = have & (nis <= cfg.gate_b_chi2)
         self._update(u, s, y, accept)
         state = self.compass_state
+        if accept.all():  # the common case: nothing else to do
+            state[:] = 0
+            self._reject_since[:] = math.nan
+            return
         was_failed = state == 2
         state[accept] = 0
         self._reject_since[accept] = math.nan
