@@ -4,10 +4,17 @@ One :meth:`IndirectKalmanFilter.step` per fixed-rate tick::
 
     nav propagate  (main system: encoders -> pose; gyro -> theta_G)      nav.py
     predict        P = F P F^T + Q                                        model.py / fast.py
-    update A       z1 = dth_O - dpsi           (modes og, ogc; gated)
+    update A       z1 = dth_O - dpsi           (modes og, ogc; gated; K = (P H1^T + C)/S with
+                                                C the slip/gyro noise shared by state and z1)
     feedback       pose -= dx..., params += deps...; error mean back to 0
     update B       z2 = wrap(theta - theta_C)  (mode ogc; gated, non-latching)
     feedback
+
+Update outcomes in ``StepResult.updates``: ``applied``, ``rejected`` (gate;
+counted in ``counts``), ``skipped`` (input missing), ``off`` (mode), and for B
+``reset`` (heading reset to a recovered compass). A non-finite gyro or compass
+value is treated as missing; non-finite encoder increments or ``dt_s <= 0``
+are a ValueError (a caller bug, not sensor data).
 
 Modes: ``odometry`` (main system only, covariance still propagated),
 ``gyro`` (Borenstein's gyrodometry baseline: heading increments from the
