@@ -20,7 +20,12 @@ only column 2 for update B)::
            = P - K u^T - u K^T + s K K^T                  (expanded: h P h^T + R = s)
            = P - (t + t^T),   t = K (u - s K / 2)^T        (one outer product)
 
-``t + t^T`` is exactly symmetric, so P stays exactly symmetric.
+``t + t^T`` is exactly symmetric, so P stays exactly symmetric. When the
+measurement noise is correlated with the state (update A, ``C = cov(x, v)``,
+``h C = 0``) the caller passes ``u = P h^T + C``: the same expression is then the
+correlated-noise Joseph form ``(I-Kh)P(I-Kh)^T + K R K^T - (I-Kh) C K^T - K C^T (I-Kh)^T``
+at the optimal gain ``K = u/s`` (the reference implementation in the tests
+evaluates that form densely).
 """
 
 from __future__ import annotations
@@ -88,7 +93,7 @@ class Propagator:
 
 
 def scalar_update(p: np.ndarray, u: np.ndarray, s: float, innovation: float) -> tuple[np.ndarray, np.ndarray]:
-    """Joseph-form scalar update from ``u = P h^T`` and ``s = h P h^T + R``.
+    """Joseph-form scalar update from ``u = P h^T (+ C)`` and ``s = h P h^T + R``.
 
     Returns the updated covariance and the error-state estimate ``K * innovation``.
     """
