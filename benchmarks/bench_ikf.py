@@ -137,9 +137,9 @@ def bench_ikf_step(n_steps: int = 4000) -> dict[str, float | None | str]:
                                                             "eps_l", "b_m", "eps_g", "bias_g_rad_s")]
     max_diff = max(max(diffs), _max_normalised_diff(ours.P, theirs.kf.P))
     if not max_diff < 1e-12:
-        raise AssertionError(f"project and FilterPy disagree by {max_diff:.3e} (> 1e-12)")
+        raise RuntimeError(f"project and FilterPy disagree by {max_diff:.3e} (> 1e-12)")
     if ours.counts["A_applied"] != n_steps or ours.counts["B_applied"] != n_steps:
-        raise AssertionError(f"not every update was applied: {ours.counts}")
+        raise RuntimeError(f"not every update was applied: {ours.counts}")
     out.update(filterpy_us=filterpy_us, ratio=project_us / filterpy_us, max_diff=max_diff)
     return out
 
