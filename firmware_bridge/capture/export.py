@@ -1,0 +1,168 @@
+"""The decoded sensor log: a capture's sensor readings as CSV, and the strict reader ``replay`` uses.
+
+Format (one row per instant at which at least one sensor reported)::
+
+    # wheelbase_m=0.357            nominal wheelbase (required by replay)
+    # compass_offset_deg=123.4     theta_C = wrap(offset - bearing); absent: the first bearing
+    # rate_hz=10.0                 optional: the tick rate of the run
+    # tick_t0_s=2.24               optional: the first tick instant of the run
+    t_s,left_m,right_m,gyro_rad_s,compass_deg
+    2.2400000,12.0015,12.0007,,
+    2.2500000,,,0.0012,
+    2.3000000,,,0.0011,301.2
+
+* ``t_s`` -- seconds on the run's clock, strictly increasing;
+* ``left_m``/``right_m`` -- cumulative distance each wheel's encoder reports
+  (counts / nominal ticks per metre, systematic errors included);
+* ``gyro_rad_s`` -- rate, counter-clockwise positive (after the start-up null calibration);
+* ``compass_deg`` -- bearing, clockwise from north, as the CMPS03 reports it;
+* an empty cell: no reading of that sensor at that time.
+
+:func:`export_csv` decodes a capture with the real codecs and drivers (the
+replay engine without filters) and writes the readings from the start of the
+ticks on. :func:`read_sensor_csv` validates strictly: exact header, finite
+numbers, increasing time, bounded line length; every problem is a
+:class:`~firmware_bridge.errors.CaptureError` naming the line.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from dataclasses import dataclass
+from typing import Any
+
+from firmware_bridge.errors import CaptureError
+
+__all__ = ["CSV_HEADER", "SensorRow", "export_csv", "read_sensor_csv"]
+
+CSV_HEADER = "t_s,left_m,right_m,gyro_rad_s,compass_deg"
+_MAX_LINE = 4096
+_MAX_META = 64
+
+
+@dataclass(frozen=True, slots=True)
+class SensorRow:
+    t_s: float
+    left_m: float | None
+    right_m: float | None
+    gyro_rad_s: float | None
+    compass_deg: float | None
+
+
+def _fmt(v: float | None) -> str:
+    return "" if v is None else repr(float(v))
+
+
+def export_csv(capture_path: str | os.PathLike[str], out_csv: str | os.PathLike[str], cfg: Any) -> int:
+    """Decode ``capture_path`` and write the sensor log to ``out_csv``; returns the number of rows."""
+    from firmware_bridge.capture.replay import CaptureReplay
+
+    rows: dict[float, list[float | None]] = {}
+
+    def on_sample(kind: str, sample: Any, ticking: bool) -> None:
+        if not ticking:
+            return
+        row = rows.setdefault(sample.t_s, [None, None, None, None])
+        if kind == "encoder":
+            row[0], row[1] = sample.left_m, sample.right_m
+        elif kind == "gyro":
+            row[2] = sample.rate_rad_s
+        else:
+            row[3] = sample.bearing_deg
+
+    replay = CaptureReplay(capture_path, cfg, on_sample=on_sample, build_filters=False)
+    result = replay.run()
+    dcfg = replay.cfg
+    meta = {"wheelbase_m": dcfg.robot.wheelbase_m, "rate_hz": dcfg.scheduler.rate_hz}
+    if replay.compass is not None and replay.compass.heading_offset_deg is not None:
+        meta["compass_offset_deg"] = replay.compass.heading_offset_deg
+    if result.first_tick_s is not None:
+        meta["tick_t0_s"] = result.first_tick_s
+    with open(out_csv, "w", encoding="utf-8", newline="\n") as fh:
+        for k, v in meta.items():
+            fh.write(f"# {k}={v!r}\n")
+        fh.write(CSV_HEADER + "\n")
+        for t in sorted(rows):
+            r = rows[t]
+            fh.write(f"{t!r},{_fmt(r[0])},{_fmt(r[1])},{_fmt(r[2])},{_fmt(r[3])}\n")
+    return len(rows)
+
+
+def _number(text: str, name: str, line_no: int, path: str) -> float | None:
+    if text == "":
+        return None
+    try:
+        v = float(text)
+    except ValueError:
+        raise CaptureError(f"line {line_no}: {name} {text[:40]!r} is not a number", path=path) from None
+    if not math.isfinite(v):
+        raise CaptureError(f"line {line_no}: {name} {text!r} is not finite", path=path)
+    return v
+
+
+def read_sensor_csv(path: str | os.PathLike[str]) -> tuple[dict[str, float], list[SensorRow]]:
+    """Read and validate a sensor log; returns (meta, rows). CaptureError names the line of any problem."""
+    p = os.fspath(path)
+    meta: dict[str, float] = {}
+    rows: list[SensorRow] = []
+    try:
+        fh = open(p, encoding="utf-8", newline="")  # noqa: SIM115 - closed below
+    except OSError as exc:
+        raise CaptureError(f"cannot open: {exc.strerror or exc}", path=p) from None
+    with fh:
+        header_seen = False
+        last_t = -math.inf
+        line_no = 0
+        while True:
+            try:
+                line = fh.readline(_MAX_LINE + 1)
+            except UnicodeDecodeError as exc:
+                raise CaptureError(f"line {line_no + 1}: not UTF-8 text ({exc.reason})", path=p) from None
+            if not line:
+                break
+            line_no += 1
+            if len(line) > _MAX_LINE:
+                raise CaptureError(f"line {line_no}: longer than {_MAX_LINE} characters", path=p)
+            text = line.rstrip("\r\n")
+            if not header_seen:
+                if text.startswith("#"):
+                    key, sep, value = text[1:].strip().partition("=")
+                    if not sep:
+                        raise CaptureError(f"line {line_no}: comment line must be '# key=value'", path=p)
+                    if len(meta) >= _MAX_META:
+                        raise CaptureError(f"line {line_no}: more than {_MAX_META} header lines", path=p)
+                    v = _number(value.strip(), key.strip(), line_no, p)
+                    if v is None:
+                        raise CaptureError(f"line {line_no}: {key.strip()} has no value", path=p)
+                    meta[key.strip()] = v
+                    continue
+                if text != CSV_HEADER:
+                    raise CaptureError(f"line {line_no}: header must be exactly {CSV_HEADER!r}, got {text[:80]!r}",
+                                       path=p)
+                header_seen = True
+                continue
+            if text == "":
+                continue
+            cells = text.split(",")
+            if len(cells) != 5:
+                raise CaptureError(f"line {line_no}: expected 5 fields, got {len(cells)}", path=p)
+            t = _number(cells[0], "t_s", line_no, p)
+            if t is None:
+                raise CaptureError(f"line {line_no}: t_s is empty", path=p)
+            if not t > last_t:
+                raise CaptureError(f"line {line_no}: t_s {t!r} does not increase (previous {last_t!r})", path=p)
+            last_t = t
+            left, right, gyro, comp = (_number(c, n, line_no, p) for c, n in
+                                       zip(cells[1:], ("left_m", "right_m", "gyro_rad_s", "compass_deg")))
+            if (left is None) != (right is None):
+                raise CaptureError(f"line {line_no}: left_m and right_m must be given together", path=p)
+            if comp is not None and not 0.0 <= comp < 360.0:
+                raise CaptureError(f"line {line_no}: compass_deg {comp!r} outside [0, 360)", path=p)
+            rows.append(SensorRow(t, left, right, gyro, comp))
+        if not header_seen:
+            raise CaptureError(f"no header line {CSV_HEADER!r}", path=p)
+    wb = meta.get("wheelbase_m")
+    if wb is not None and not 0.05 <= wb <= 2.0:
+        raise CaptureError(f"wheelbase_m={wb} outside 0.05..2.0 m", path=p)
+    return meta, rows
