@@ -13,6 +13,11 @@ GYROpac (0x98) after GYRO 1 and followed by an ENCODERpac (0x90) after ENCODER n
 Motors are disabled at each new connection. A client that sends nothing for
 ``watchdog_s`` has its motors stopped until its next packet.
 
+Fault switches: ``encoders_missing`` (no ENCODERpac is sent), ``encoders_frozen``
+(a tick pair the ENCODERpacs repeat instead of the live counters), and
+``deaf_until_s`` (client bytes are lost until then, counted in ``deaf_bytes``,
+so the watchdog trips as on a broken TX line).
+
 The motor controller (:class:`MotorController`) runs every ``control_period_s``:
 it ramps the translational and rotational speeds toward their targets under
 the SETA/SETRA limits, runs MOVE/HEAD/DHEAD/DCHEAD position moves, and drives
@@ -241,6 +246,11 @@ class PioneerEmulator:
         self.encoder_mode = 0
         self.gyro_on = False
         self.watchdog_tripped = False
+        # fault switches (emulators.faults flips them): ENCODERpacs not sent / counters frozen,
+        # client bytes lost until deaf_until_s (so the watchdog trips as on a cut TX line)
+        self.encoders_missing = False
+        self.encoders_frozen: tuple[int, int] | None = None
+        self.deaf_until_s = -math.inf
         self._last_client_s = clock.now()
         self._lock = threading.RLock()
         self._sip_timer: TimerHandle | None = None
@@ -299,6 +309,9 @@ class PioneerEmulator:
     def receive(self, data: bytes) -> None:
         """Feed bytes from the client (called by the poller or a reader thread)."""
         with self._lock:
+            if self.clock.now() < self.deaf_until_s:
+                self.stats["deaf_bytes"] += len(data)
+                return
             for frame in self.decoder.feed(data):
                 self._handle_frame(frame)
             for key in ("junk_bytes", "bad_length", "bad_checksum"):
@@ -499,8 +512,10 @@ class PioneerEmulator:
                 self.stats["gyropacs_sent"] += 1
             self._send(self.sip().encode())
             self.stats["sips_sent"] += 1
-            if self.encoder_mode and self.connected:
-                left, right = self.body.encoder_ticks()
+            if self.encoder_mode and self.connected and self.encoders_missing:
+                self.stats["encoders_suppressed"] += 1
+            elif self.encoder_mode and self.connected:
+                left, right = self.encoders_frozen or self.body.encoder_ticks()
                 self._send(EncoderPacket(_int32(left), _int32(right)).encode())
                 self.stats["encoders_sent"] += 1
                 if self.encoder_mode == 1:

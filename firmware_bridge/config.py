@@ -16,6 +16,7 @@ Transports are URLs (``serial:///dev/ttyS0?baud=9600``, ``tcp://127.0.0.1:8101``
 from __future__ import annotations
 
 import dataclasses
+import math
 import tomllib
 import types
 import typing
@@ -34,6 +35,8 @@ __all__ = [
 
 FUSION_MODES = ("odometry", "gyro", "og", "ogc")
 GYRO_SOURCES = ("i2c-adc", "can-adc", "gyropac")
+#: how far a gate's stated probability may be from chi-square(1)'s survival at its threshold (relative)
+GATE_PROBABILITY_RTOL = 0.05
 ROUTES = ("rectangle", "umbmark-cw", "umbmark-ccw", "figure-eight", "random", "idle")
 
 
@@ -223,6 +226,14 @@ def _build_section(cls: type, data: Any, section: str, source: str) -> Any:
 def _cross_check(obj: Any, section: str, source: str) -> None:
     if isinstance(obj, CompassConfig) and isinstance(obj.heading_offset_deg, str) and obj.heading_offset_deg != "auto":
         raise ConfigError('must be a number of degrees or "auto"', key="compass.heading_offset_deg", source=source)
+    if isinstance(obj, FilterSection):
+        for gate in ("a", "b"):
+            threshold, prob = getattr(obj, f"gate_{gate}_chi2"), getattr(obj, f"gate_{gate}_probability")
+            survival = math.erfc(math.sqrt(threshold / 2.0))  # P(chi-square(1) > threshold)
+            if abs(survival - prob) > GATE_PROBABILITY_RTOL * prob + 1e-9:
+                raise ConfigError(f"gate_{gate}_chi2 = {threshold:g} is exceeded with probability {survival:.3g} "
+                                  f"(chi-square, 1 dof), not {prob:g}; change one of the two",
+                                  key=f"filter.gate_{gate}_probability", source=source)
     if isinstance(obj, FilterSection) and obj.noise:
         from firmware_bridge.estimation.noise import NoiseConfig
 

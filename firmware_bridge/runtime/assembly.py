@@ -38,6 +38,7 @@ from firmware_bridge.runtime.feeds import CompassFeed, EncoderFeed, GyroFeed
 from firmware_bridge.runtime.realtime import RealtimePolicy
 from firmware_bridge.runtime.scheduler import FixedRateScheduler
 from firmware_bridge.runtime.sinks import SinkSet
+from firmware_bridge.runtime.watchdogs import attach_stuck_detectors
 from firmware_bridge.transport import open_can, open_i2c, open_stream, parse_url
 
 log = logging.getLogger(__name__)
@@ -317,6 +318,7 @@ def build_station(cfg: BridgeConfig, clock: Any, *, modes: list[str] | None = No
 
     # -- filters, bridge, scheduler ---------------------------------------------------------
     filters = {m: IndirectKalmanFilter(filter_config_from(cfg, m), calibration=calibration) for m in modes}
+    attach_stuck_detectors(encoders, gyro_feed, compass_feed)  # a repeating sensor is reported and not fused
     limits = BridgeLimits(gyro_stale_after_s=cfg.gyro.stale_after_s, compass_stale_after_s=cfg.compass.stale_after_s)
     bridge = NavigationBridge(clock=clock, filters=filters, encoders=encoders, gyro=gyro_feed,
                               compass=compass_feed, sinks=sinks, limits=limits, link_state=lambda: robot.state,

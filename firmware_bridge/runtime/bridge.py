@@ -11,8 +11,9 @@ the readers fill::
     for each filter: step(t1, t1 - t0, dl, dr, dpsi | None, comp.heading | None)
     sinks.emit(record)                                one record per tick and mode, never blocking
 
-Degraded operation: when the gyro is stale, update A is skipped (``dpsi`` None);
-when the compass is stale, update B is skipped; when the robot link is lost no
+Degraded operation: when the gyro is stale or stuck, update A is skipped (``dpsi`` None);
+when the compass is stale or stuck, update B is skipped; when the encoders are
+stuck (:mod:`firmware_bridge.runtime.watchdogs`) the pose is held; when the robot link is lost no
 increments arrive, the pose is held and the record is marked ``valid: false``.
 Each change of a device's health is logged once and shown in :meth:`status`.
 """
@@ -108,7 +109,8 @@ class NavigationBridge:
         self.timing = timing or TimingStats()
         self.health = _Health()
         self.last_records: dict[str, dict[str, Any]] = {}
-        self.counts = {"ticks": 0, "fused": 0, "held": 0, "long_intervals": 0, "gyro_incomplete": 0}
+        self.counts = {"ticks": 0, "fused": 0, "held": 0, "long_intervals": 0, "gyro_incomplete": 0,
+                       "compass_stuck": 0, "encoders_stuck": 0}
         self._last_t = clock.now()
         if gyro is None:
             self.health.state["gyro"] = "off"
@@ -127,8 +129,13 @@ class NavigationBridge:
                 self.health.set(name, "waiting")
             elif now - last > limit:
                 self.health.set(name, "stale", f"no sample for {now - last:.2f} s")
+            elif getattr(feed, "stuck", None) is not None and feed.stuck.stuck:
+                self.health.set(name, "stuck", f"{feed.stuck.run} identical readings")
             else:
                 self.health.set(name, "ok")
+        detector = getattr(self.encoders, "stuck", None)
+        if detector is not None:
+            self.health.set("encoders", "stuck" if detector.stuck else "ok")
 
     # -- the tick ---------------------------------------------------------------------
     def tick(self, tick: Tick) -> None:
@@ -140,7 +147,13 @@ class NavigationBridge:
         compass = None
         if self.compass is not None:
             compass = self.compass.take_fresh(now, self.limits.compass_stale_after_s)
+        if compass is not None and self.health.state.get("compass") == "stuck":
+            self.counts["compass_stuck"] += 1
+            compass = None  # a frozen compass is not fused (update B skipped)
         heading = compass.heading_rad if compass is not None else None
+        if inc is not None and self.health.state.get("encoders") == "stuck":
+            self.counts["encoders_stuck"] += 1
+            inc = None  # frozen counters while the gyro turns: hold the pose, marked by the health
         if inc is None or not inc.t1_s > inc.t0_s:
             self._tick_info(tick, now, link, inc, None, compass)
             self._emit_held(tick, link)
@@ -195,7 +208,7 @@ class NavigationBridge:
             held["nis"] = {"A": None, "B": None}
             held["link"] = link
             held["health"] = dict(self.health.state)
-            held["valid"] = bool(rec["valid"] and link == "connected")
+            held["valid"] = bool(rec["valid"] and link == "connected" and self.health.state.get("encoders") != "stuck")
             self._out(mode, held, remember=False)
 
     def _out(self, mode: str, rec: dict[str, Any], *, remember: bool = True) -> None:

@@ -10,7 +10,9 @@ never does device I/O itself:
 * :class:`CompassFeed` -- the newest compass reading if it is fresh and unused.
 
 Each feed knows its age, so the bridge can declare a sensor stale and run
-degraded (without update A or B) instead of dying.
+degraded (without update A or B) instead of dying; each may carry a
+:class:`~firmware_bridge.runtime.watchdogs.StuckDetector` (``feed.stuck``) fed
+the raw value of every sample, so a sensor that repeats itself is not fused.
 """
 
 from __future__ import annotations
@@ -44,17 +46,33 @@ class EncoderFeed:
         self._last: EncoderSample | None = None
         self.last_arrival_s: float | None = None
         self.received = 0
+        self.stuck: Any = None  # a watchdogs.StuckDetector, fed the raw tick pair
+        self._prev: EncoderSample | None = None
+        self.moving = False  # the last two packets differ (any wheel turned)
+        self.turning = False  # ... and the wheels' difference changed by >= TURNING_M_S
+
+    #: differential wheel speed that counts as "turning" (0.01 m/s = 1.6 deg/s on a 0.357 m base)
+    TURNING_M_S = 0.01
 
     def push(self, sample: EncoderSample) -> None:
         with self._lock:
             self._pending.append(sample)
             self.last_arrival_s = sample.t_s
             self.received += 1
+            prev, self._prev = self._prev, sample
+        if prev is not None:
+            dt = sample.t_s - prev.t_s
+            self.moving = (sample.left_ticks, sample.right_ticks) != (prev.left_ticks, prev.right_ticks)
+            diff = (sample.right_m - prev.right_m) - (sample.left_m - prev.left_m)
+            self.turning = dt > 0 and abs(diff) >= self.TURNING_M_S * dt
+        if self.stuck is not None:
+            self.stuck.observe(sample.t_s, (sample.left_ticks, sample.right_ticks))
 
     def reset_reference(self) -> None:
         """Forget the last sample (after a reconnect the robot's counters restart)."""
         with self._lock:
             self._last = None
+            self._prev = None
             self._pending.clear()
 
     def take(self) -> OdometryIncrement | None:
@@ -81,11 +99,16 @@ class GyroFeed:
         self.last_arrival_s: float | None = None
         self.received = 0
         self.saturated = 0
+        self.stuck: Any = None  # a watchdogs.StuckDetector, fed the raw counts
+        self.last_rate_rad_s: float | None = None
 
     def push(self, sample: GyroSample) -> None:
         """A saturated sample says only "faster than the range": it is counted, never integrated."""
+        if self.stuck is not None:
+            self.stuck.observe(sample.t_s, sample.counts)
         with self._lock:
             self.received += 1
+            self.last_rate_rad_s = None if sample.saturated else sample.rate_rad_s
             if sample.saturated:
                 self.saturated += 1
                 return
@@ -111,8 +134,11 @@ class CompassFeed:
         self._used_counter: int | None = None
         self.last_arrival_s: float | None = None
         self.received = 0
+        self.stuck: Any = None  # a watchdogs.StuckDetector, fed the bearing in 0.1 deg (the raw word)
 
     def push(self, sample: CompassSample) -> None:
+        if self.stuck is not None:
+            self.stuck.observe(sample.t_s, round(sample.bearing_deg * 10))
         with self._lock:
             self._latest = sample
             self.last_arrival_s = sample.t_s
