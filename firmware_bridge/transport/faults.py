@@ -41,7 +41,7 @@ from typing import Any
 from firmware_bridge.errors import TransportClosed
 from firmware_bridge.transport.base import ByteStream
 
-__all__ = ["FAULT_KINDS", "FaultWindow", "FaultSchedule", "FaultyStream", "FaultyI2c", "make_faulty_can"]
+__all__ = ["FAULT_KINDS", "FaultWindow", "FaultSchedule", "FaultyStream", "FaultyI2c", "make_faulty_can", "FaultTaps"]
 
 FAULT_KINDS = ("drop", "duplicate", "corrupt", "delay", "truncate", "split", "stall", "disconnect")
 DIRECTIONS = ("rx", "tx", "both")
@@ -86,6 +86,7 @@ class FaultSchedule:
         self.windows: list[FaultWindow] = sorted(windows, key=lambda w: w.start_s)
         self.rng = random.Random(seed)
         self.counts: Counter[str] = Counter()
+        self.hits: Counter[FaultWindow] = Counter()  # per window
 
     @classmethod
     def random(cls, clock: Any, *, seed: int, start_s: float, end_s: float, kinds: Sequence[str] = FAULT_KINDS,
@@ -123,6 +124,7 @@ class FaultSchedule:
         if w is None or (w.probability < 1.0 and self.rng.random() >= w.probability):
             return None
         self.counts[kind] += 1
+        self.hits[w] += 1
         return w
 
     def flip_bit(self, data: bytes) -> bytes:
@@ -407,3 +409,47 @@ def make_faulty_can(inner: Any, schedule: FaultSchedule) -> Any:
             self.inner.shutdown()
 
     return FaultyCan()
+
+
+class FaultTaps:
+    """Looks like a capture's taps (``wrap_stream``/``wrap_i2c``/``wrap_can``) to ``build_station``:
+    every transport the station opens goes through a fault injector with its own schedule.
+
+    ``inner`` (optional) is a real capture, wrapped inside the injectors so that the
+    capture records what the device sent, and the faults act between it and the driver.
+    """
+
+    def __init__(self, *, stream: FaultSchedule | None = None, i2c: FaultSchedule | None = None,
+                 can: FaultSchedule | None = None, inner: Any = None) -> None:
+        self.schedules = {"stream": stream, "i2c": i2c, "can": can}
+        self.inner = inner
+        self.wrapped: dict[str, list[Any]] = {"stream": [], "i2c": [], "can": []}
+
+    def wrap_stream(self, stream: ByteStream, name: str) -> ByteStream:
+        if self.inner is not None:
+            stream = self.inner.wrap_stream(stream, name)
+        s = self.schedules["stream"]
+        out = FaultyStream(stream, s) if s is not None else stream
+        self.wrapped["stream"].append(out)
+        return out
+
+    def wrap_i2c(self, bus: Any, name: str) -> Any:
+        if self.inner is not None:
+            bus = self.inner.wrap_i2c(bus, name)
+        s = self.schedules["i2c"]
+        out = FaultyI2c(bus, s) if s is not None else bus
+        self.wrapped["i2c"].append(out)
+        return out
+
+    def wrap_can(self, bus: Any, name: str) -> Any:
+        if self.inner is not None:
+            bus = self.inner.wrap_can(bus, name)
+        s = self.schedules["can"]
+        out = make_faulty_can(bus, s) if s is not None else bus
+        self.wrapped["can"].append(out)
+        return out
+
+    def __getattr__(self, name: str) -> Any:  # attach_ticks, close, ... of the inner capture
+        if self.inner is None:
+            raise AttributeError(name)
+        return getattr(self.inner, name)

@@ -1,0 +1,350 @@
+"""Fault campaigns: the emulators' fault switches flipped on a schedule, through the whole stack.
+
+A :class:`Fault` is one named fault over ``[start_s, start_s + duration_s)``;
+:data:`SENSOR_FAULTS` says how each is switched on and off in an
+:class:`~emulators.rig.EmulatedRig`, :data:`TRANSPORT_FAULTS` which transport
+fault windows (:mod:`firmware_bridge.transport.faults`) it opens instead::
+
+    compass_stuck    CMPS03 registers frozen             gyro_saturated  output pinned at +range
+    compass_steel    steel near the robot (+45 deg)      gyro_stuck      output frozen
+    compass_dead     NACK on every read                  gyro_missing    output reads 0 V
+    encoders_missing no ENCODERpac sent                  encoders_frozen ENCODERpacs repeat one tick pair
+    robot_watchdog   client bytes lost (watchdog trips)  link_lost       the robot cable pulled (instant)
+    bump             heading kick + shove (instant)      i2c_errors      EIO on compass and ADC reads
+    p2os_corrupt     bit flips on the P2OS receive side  p2os_split      1-byte reads, duplicated chunks
+    i2c_garbage      corrupt / truncated / stalled I2C reads
+
+:func:`run_campaign` drives one route (lockstep, SimClock) with the faults and
+once without, and reports per fault: the count (samples or ticks it touched),
+what the bridge made of it (health states seen, updates skipped) and the
+outcome (``recovered`` in how many seconds after the fault cleared, or
+``degraded``), plus the final position error against the fault-free run. It
+checks the invariants on every record as it goes: each record carries
+``valid``; the pose covariance is symmetric positive definite; no reader or
+tick raised (reader failures are logged by the station and counted here).
+"""
+
+from __future__ import annotations
+
+import errno as _errno
+import logging
+import math
+from collections import Counter
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from emulators.cmps03 import DisturbanceZone
+from emulators.rig import EmulatedRig, RigOptions
+from firmware_bridge.config import BridgeConfig, default_config
+from firmware_bridge.runtime.assembly import build_station
+from firmware_bridge.runtime.clock import SimClock
+from firmware_bridge.runtime.missions import make_mission
+from firmware_bridge.transport.faults import FaultSchedule, FaultTaps, FaultWindow
+
+__all__ = ["Fault", "SENSOR_FAULTS", "TRANSPORT_FAULTS", "STANDARD_CAMPAIGN", "FaultCampaign", "CampaignResult",
+           "run_campaign", "format_table"]
+
+Switch = Callable[[EmulatedRig], None]
+
+
+def _set(part: str, attr: str, on: Any, off: Any) -> tuple[Switch, Switch]:
+    return (lambda rig: setattr(getattr(rig, part), attr, on), lambda rig: setattr(getattr(rig, part), attr, off))
+
+
+def _steel_on(rig: EmulatedRig) -> None:
+    x, y, _ = rig.truth_pose()
+    rig.compass.position = lambda: (rig.world.x_m, rig.world.y_m)
+    rig.compass.disturbance_zones = (DisturbanceZone((x, y), 1.5, 45.0),)
+
+
+def _steel_off(rig: EmulatedRig) -> None:
+    rig.compass.disturbance_zones = ()
+
+
+def _frozen_on(rig: EmulatedRig) -> None:
+    rig.pioneer.encoders_frozen = rig.pioneer.body.encoder_ticks()
+
+
+def _deaf_on(rig: EmulatedRig) -> None:
+    rig.pioneer.deaf_until_s = math.inf
+
+
+def _i2c_errors_on(rig: EmulatedRig) -> None:
+    rig.i2c.fail_next(0x60, _errno.EIO, 15)
+    rig.i2c.fail_next(0x48, _errno.EIO, 60)
+
+
+def _noop(rig: EmulatedRig) -> None:
+    pass
+
+
+#: name -> (switch on, switch off); instant faults have a no-op "off".
+SENSOR_FAULTS: dict[str, tuple[Switch, Switch]] = {
+    "compass_stuck": _set("compass", "stuck", True, False),
+    "compass_steel": (_steel_on, _steel_off),
+    "compass_dead": _set("compass", "dead", True, False),
+    "gyro_saturated": _set("gyro", "saturated", True, False),
+    "gyro_stuck": _set("gyro", "stuck", True, False),
+    "gyro_missing": _set("gyro", "missing", True, False),
+    "encoders_missing": _set("pioneer", "encoders_missing", True, False),
+    "encoders_frozen": (_frozen_on, lambda rig: setattr(rig.pioneer, "encoders_frozen", None)),
+    "robot_watchdog": (_deaf_on, lambda rig: setattr(rig.pioneer, "deaf_until_s", -math.inf)),
+    "bump": (lambda rig: rig.world.bump(math.radians(8.0), 0.03), _noop),
+    "link_lost": (lambda rig: rig.disconnect_robot(), _noop),
+    "i2c_errors": (_i2c_errors_on, _noop),
+}
+
+#: name -> (transport, windows as (kind, probability, direction))
+TRANSPORT_FAULTS: dict[str, tuple[str, list[tuple[str, float, str]]]] = {
+    "p2os_corrupt": ("stream", [("corrupt", 0.3, "rx")]),
+    "p2os_split": ("stream", [("split", 1.0, "rx"), ("duplicate", 0.2, "rx")]),
+    "i2c_garbage": ("i2c", [("corrupt", 0.2, "rx"), ("truncate", 0.1, "rx"), ("stall", 0.1, "rx")]),
+}
+
+
+@dataclass(frozen=True, slots=True)
+class Fault:
+    name: str
+    start_s: float
+    duration_s: float = 0.0
+
+    def __post_init__(self) -> None:
+        if self.name not in SENSOR_FAULTS and self.name not in TRANSPORT_FAULTS:
+            raise ValueError(f"unknown fault {self.name!r}; valid: "
+                             f"{', '.join([*SENSOR_FAULTS, *TRANSPORT_FAULTS])}")
+        if not self.duration_s >= 0:
+            raise ValueError(f"duration_s must be >= 0, got {self.duration_s}")
+
+    @property
+    def end_s(self) -> float:
+        return self.start_s + self.duration_s
+
+
+_DURATIONS_S = {"compass_stuck": 5.0, "compass_steel": 6.0, "compass_dead": 4.0, "gyro_saturated": 2.0,
+                "gyro_stuck": 3.0, "gyro_missing": 2.0, "encoders_missing": 2.0, "encoders_frozen": 3.0,
+                "robot_watchdog": 3.0, "bump": 0.0, "link_lost": 0.0, "i2c_errors": 0.0, "p2os_corrupt": 3.0,
+                "p2os_split": 3.0, "i2c_garbage": 3.0}
+
+#: every fault once, 18 s apart from t = 15 s (times relative to the start of the drive)
+STANDARD_CAMPAIGN: tuple[Fault, ...] = tuple(Fault(name, 15.0 + 18.0 * k, dur)
+                                             for k, (name, dur) in enumerate(_DURATIONS_S.items()))
+
+
+class FaultCampaign:
+    """Flips the rig's switches (and opens the transport windows) at the faults' times on the clock."""
+
+    def __init__(self, rig: EmulatedRig, clock: Any, faults: tuple[Fault, ...] | list[Fault], *,
+                 t0_s: float = 0.0, schedules: dict[str, FaultSchedule] | None = None) -> None:
+        self.rig = rig
+        self.clock = clock
+        self.faults = list(faults)
+        self.t0_s = t0_s
+        self.schedules = schedules or {}
+        self.log: list[tuple[str, str, float]] = []  # (fault, "on"/"off", t)
+        self._handles: list[Any] = []
+
+    def start(self) -> None:
+        for f in self.faults:
+            if f.name in TRANSPORT_FAULTS:
+                transport, windows = TRANSPORT_FAULTS[f.name]
+                schedule = self.schedules.get(transport)
+                if schedule is None:
+                    raise ValueError(f"{f.name} needs a {transport} fault schedule (FaultTaps)")
+                for kind, p, direction in windows:
+                    schedule.add(FaultWindow(kind, self.t0_s + f.start_s, f.duration_s, p, direction))
+                continue
+            on, off = SENSOR_FAULTS[f.name]
+            self._handles.append(self.clock.call_at(self.t0_s + f.start_s, self._switch(f, on, "on")))
+            self._handles.append(self.clock.call_at(self.t0_s + f.end_s, self._switch(f, off, "off")))
+
+    def _switch(self, fault: Fault, fn: Switch, what: str) -> Callable[[], None]:
+        def run() -> None:
+            fn(self.rig)
+            self.log.append((fault.name, what, self.clock.now()))
+        return run
+
+    def cancel(self) -> None:
+        for h in self._handles:
+            h.cancel()
+
+
+@dataclass
+class CampaignResult:
+    rows: list[dict[str, Any]]
+    final_error_m: float
+    final_error_clean_m: float
+    records: int
+    counts: dict[str, Any] = field(default_factory=dict)
+    reader_errors: int = 0
+    invalid_cov: int = 0
+    missing_valid: int = 0
+
+
+class _ErrorCounter(logging.Handler):
+    def __init__(self) -> None:
+        super().__init__(logging.ERROR)
+        self.n = 0
+
+    def emit(self, record: logging.LogRecord) -> None:
+        self.n += 1
+
+
+def _spd(cov: list[list[float]]) -> bool:
+    c = np.asarray(cov, dtype=float)
+    if not np.all(np.isfinite(c)) or not np.allclose(c, c.T, rtol=1e-9, atol=1e-15):
+        return False
+    try:
+        np.linalg.cholesky(c)
+    except np.linalg.LinAlgError:
+        return False
+    return True
+
+
+def _drive(faults: list[Fault], *, seed: int, route: str, laps: int, cfg: BridgeConfig, mode: str,
+           transport_seed: int) -> dict[str, Any]:
+    clock = SimClock()
+    rig = EmulatedRig(clock, RigOptions(seed=seed, can_enabled=cfg.gyro.source == "can-adc"))
+    schedules = {k: FaultSchedule(clock, seed=transport_seed + i) for i, k in enumerate(("stream", "i2c", "can"))}
+    taps = FaultTaps(**schedules)
+    recs: list[dict[str, Any]] = []
+    bad = {"cov": 0, "valid": 0}
+
+    def keep(rec: dict[str, Any]) -> None:
+        if "valid" not in rec:
+            bad["valid"] += 1
+        if not _spd(rec["cov"]):
+            bad["cov"] += 1
+        recs.append({"t": rec["t"], "x": rec["x_m"], "y": rec["y_m"], "valid": rec["valid"],
+                     "A": rec["updates"]["A"], "B": rec["updates"]["B"], "health": dict(rec["health"]),
+                     "compass_state": rec["compass_state"], "truth": rig.truth_pose()})
+
+    errors = _ErrorCounter()
+    logging.getLogger("firmware_bridge").addHandler(errors)
+    station = build_station(cfg, clock, modes=[mode], rig=rig, on_record=keep, capture=taps)
+    try:
+        station.start_readers_simulated()
+        station.robot.connect(timeout_s=15.0)
+        station.calibrate_gyro_null(cfg.gyro.null_calibration_s)
+        station.start_ticks_simulated()
+        campaign = FaultCampaign(rig, clock, faults, t0_s=clock.now(), schedules=schedules)
+        campaign.start()
+        mission = make_mission(route, laps=laps)
+        mission.start(station.robot, clock.now())
+        t_end = clock.now() + 3600.0
+        while clock.now() < t_end:
+            clock.advance(0.1)
+            if mission.update(clock.now(), station.robot.latest_status):
+                break
+        clock.advance(1.0)
+        t0 = campaign.t0_s
+        full_p_ok = all(_spd(f.P.tolist()) for f in station.filters.values())
+        station.stop()
+        clock.advance(0.2)
+    finally:
+        station.close()
+        logging.getLogger("firmware_bridge").removeHandler(errors)
+    truth = rig.truth_pose()
+    rig.close()
+    last = recs[-1]
+    counts = {"bridge": dict(station.bridge.counts), "robot": dict(station.robot.stats),
+              "robot_decoder": dict(getattr(station.robot.decoder, "stats", {})),
+              "compass": dict(station.compass.stats) if station.compass is not None else {},
+              "gyro": vars(station.gyro_source.stats).copy() if station.gyro_source is not None else {},
+              "transport": {k: dict(s.counts) for k, s in schedules.items()},
+              "emulator": dict(rig.pioneer.stats), "filter": dict(station.filters[mode].counts),
+              "full_covariance_spd": full_p_ok}
+    return {"records": recs, "t0": t0, "final_error_m": math.hypot(last["x"] - truth[0], last["y"] - truth[1]),
+            "counts": counts, "reader_errors": errors.n, "bad": bad, "log": campaign.log,
+            "hits": {k: dict(s.hits) for k, s in schedules.items()}}
+
+
+#: what the bridge should show while each fault lasts: (health device, states) or (update, status)
+_EXPECTED: dict[str, tuple[str, tuple[str, ...]]] = {
+    "compass_stuck": ("compass", ("stuck",)), "compass_steel": ("B", ("rejected",)),
+    "compass_dead": ("compass", ("stale",)), "gyro_saturated": ("gyro", ("stale",)),
+    "gyro_stuck": ("gyro", ("stuck",)), "gyro_missing": ("gyro", ("stale",)),
+    "encoders_missing": ("held", ("held",)), "encoders_frozen": ("encoders", ("stuck",)),
+    "robot_watchdog": ("watchdog", ("tripped",)), "bump": ("AB", ("rejected",)),
+    "link_lost": ("robot", ("lost", "syncing", "disconnected", "waiting")),
+    "i2c_errors": ("compass", ("stale", "ok")), "p2os_corrupt": ("robot", ("ok", "lost", "syncing")),
+    "p2os_split": ("robot", ("ok",)), "i2c_garbage": ("compass", ("ok", "stale")),
+}
+
+
+def _assess(fault: Fault, run: dict[str, Any], clean: dict[str, Any], settle_s: float) -> dict[str, Any]:
+    t_on = run["t0"] + fault.start_s
+    t_off = run["t0"] + fault.end_s
+    during = [r for r in run["records"] if t_on <= r["t"] < max(t_off, t_on + 3.0)]
+    key, states = _EXPECTED[fault.name]
+    if fault.name in TRANSPORT_FAULTS:
+        transport, windows = TRANSPORT_FAULTS[fault.name]
+        hits = run["hits"][transport]
+        mine = {w: n for w, n in hits.items() if w.start_s == t_on and w.duration_s == fault.duration_s}
+        touched = [None] * sum(mine.values())
+        seen = Counter({f"{w.kind} hits": n for w, n in mine.items()})
+        seen.update(f"{key} {r['health'].get(key)}" for r in during if r["health"].get(key) != "ok")
+    elif key in ("A", "B"):
+        touched = [r for r in during if r[key] in states]
+        seen = Counter(f"{key} {r[key]}" for r in during)
+    elif key == "AB":
+        touched = [r for r in during if "rejected" in (r["A"], r["B"])]
+        seen = Counter(f"A {r['A']}" for r in during if r["A"] == "rejected")
+        seen.update(f"B {r['B']}" for r in during if r["B"] in ("rejected", "reset"))
+    elif key == "held":
+        touched = [r for r in during if r["A"] == "skipped" and r["B"] == "skipped"]
+        seen = Counter({"held ticks": len(touched)})
+    elif key == "watchdog":
+        n = run["counts"]["emulator"].get("watchdog_stops", 0)
+        touched, seen = [None] * n, Counter({"watchdog stops": n})
+    else:
+        touched = [r for r in during if r["health"].get(key) in states and r["health"].get(key) != "ok"]
+        seen = Counter(f"{key} {r['health'].get(key)}" for r in during)
+    # recovered: the first time after t_off from which every device is ok and records valid for 2 s
+    after = [r for r in run["records"] if r["t"] >= t_off]
+    t_rec = None
+    for i, r in enumerate(after):
+        window = [q for q in after[i:] if q["t"] < r["t"] + 2.0]
+        if window and window[-1]["t"] >= r["t"] + 1.9 and all(
+                q["valid"] and all(v in ("ok", "off") for v in q["health"].values()) for q in window):
+            t_rec = r["t"] - t_off
+            break
+    err = [math.hypot(r["x"] - r["truth"][0], r["y"] - r["truth"][1]) for r in after
+           if r["t"] <= t_off + settle_s]
+    clean_err = [math.hypot(r["x"] - r["truth"][0], r["y"] - r["truth"][1]) for r in clean["records"]
+                 if t_off <= r["t"] <= t_off + settle_s]
+    return {"fault": fault.name, "t_s": fault.start_s, "duration_s": fault.duration_s, "count": len(touched),
+            "seen": ", ".join(f"{k} x{v}" for k, v in seen.most_common(3)),
+            "outcome": "recovered" if t_rec is not None and t_rec <= settle_s else "degraded",
+            "recovery_s": t_rec,
+            "error_m": err[-1] if err else math.nan, "clean_error_m": clean_err[-1] if clean_err else math.nan}
+
+
+def run_campaign(faults: tuple[Fault, ...] | list[Fault] = STANDARD_CAMPAIGN, *, seed: int = 5,
+                 route: str = "figure-eight", laps: int = 5, config: BridgeConfig | None = None,
+                 mode: str = "ogc", settle_s: float = 12.0, transport_seed: int = 100) -> CampaignResult:
+    """Drive ``route`` with ``faults`` and once without; one assessed row per fault."""
+    cfg = config or default_config()
+    faults = sorted(faults, key=lambda f: f.start_s)
+    run = _drive(faults, seed=seed, route=route, laps=laps, cfg=cfg, mode=mode, transport_seed=transport_seed)
+    clean = _drive([], seed=seed, route=route, laps=laps, cfg=cfg, mode=mode, transport_seed=transport_seed)
+    rows = [_assess(f, run, clean, settle_s) for f in faults]
+    return CampaignResult(rows, run["final_error_m"], clean["final_error_m"], len(run["records"]), run["counts"],
+                          run["reader_errors"] + clean["reader_errors"], run["bad"]["cov"] + clean["bad"]["cov"],
+                          run["bad"]["valid"] + clean["bad"]["valid"])
+
+
+def format_table(result: CampaignResult) -> str:
+    """The campaign as a fixed-width table (for the test output and the README)."""
+    lines = [f"{'fault':<17}{'t_s':>6}{'dur_s':>6}{'count':>7}  {'outcome':<10}{'rec_s':>6}{'err_m':>8}"
+             f"{'clean_m':>8}  seen"]
+    for r in result.rows:
+        rec = f"{r['recovery_s']:.1f}" if r["recovery_s"] is not None else "-"
+        lines.append(f"{r['fault']:<17}{r['t_s']:>6.0f}{r['duration_s']:>6.1f}{r['count']:>7}  {r['outcome']:<10}"
+                     f"{rec:>6}{r['error_m']:>8.3f}{r['clean_error_m']:>8.3f}  {r['seen']}")
+    lines.append(f"final position error: {result.final_error_m:.3f} m with faults, "
+                 f"{result.final_error_clean_m:.3f} m fault-free; records {result.records}, "
+                 f"reader errors {result.reader_errors}, non-SPD covariances {result.invalid_cov}")
+    return "\n".join(lines)
