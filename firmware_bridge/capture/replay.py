@@ -202,24 +202,29 @@ class _ReplayBridge(NavigationBridge):
         return rec
 
 
-def _section(cls: type, data: Any, fallback: Any) -> Any:
-    if not isinstance(data, dict):
-        return fallback
-    names = {f.name for f in dataclasses.fields(cls)}
-    try:
-        return cls(**{k: v for k, v in data.items() if k in names})
-    except (TypeError, ValueError) as exc:
-        raise CaptureError(f"recorded {cls.__name__} is not usable: {exc}") from None
-
-
 def device_config(cfg: BridgeConfig, recorded: Any) -> BridgeConfig:
-    """``cfg`` with the robot, compass, gyro and scheduler sections the capture recorded."""
+    """``cfg`` with the robot, compass, gyro and scheduler sections the capture recorded.
+
+    The recorded sections go through the config validator (types, ranges), so a
+    hostile capture cannot hand the drivers nonsense: CaptureError names the key.
+    """
     if not isinstance(recorded, dict):
         return cfg
-    return cfg.replace(robot=_section(RobotConfig, recorded.get("robot"), cfg.robot),
-                       compass=_section(CompassConfig, recorded.get("compass"), cfg.compass),
-                       gyro=_section(GyroConfig, recorded.get("gyro"), cfg.gyro),
-                       scheduler=_section(SchedulerConfig, recorded.get("scheduler"), cfg.scheduler))
+    from firmware_bridge.config import parse_config
+    from firmware_bridge.errors import ConfigError
+
+    sections = {"robot": RobotConfig, "compass": CompassConfig, "gyro": GyroConfig, "scheduler": SchedulerConfig}
+    data: dict[str, Any] = {}
+    for name, cls in sections.items():
+        d = recorded.get(name)
+        if isinstance(d, dict):
+            names = {f.name for f in dataclasses.fields(cls)}
+            data[name] = {k: v for k, v in d.items() if k in names}
+    try:
+        parsed = parse_config(data, "<recorded in the capture>")
+    except ConfigError as exc:
+        raise CaptureError(f"recorded device settings are not usable: {exc}") from None
+    return cfg.replace(**{name: getattr(parsed, name) for name in data})
 
 
 def _first_session(path: str | Path) -> dict[str, Any] | None:
@@ -307,6 +312,9 @@ class CaptureReplay:
             if cfg.gyro.source == "gyropac":
                 self.robot.add_listener(self.gyro_source.listener)
         self.bridge: _ReplayBridge | None = None
+        from firmware_bridge.runtime.watchdogs import attach_stuck_detectors
+
+        attach_stuck_detectors(self.encoders, self.gyro_feed, self.compass_feed)  # as build_station does
         if build_filters:
             filters = {m: IndirectKalmanFilter(filter_config_from(cfg, m)) for m in modes}
             limits = BridgeLimits(gyro_stale_after_s=cfg.gyro.stale_after_s,
@@ -470,6 +478,9 @@ class CaptureReplay:
             null_v = ev.get("null_v")
             if self.gyro_source is not None and isinstance(null_v, int | float):
                 self.gyro_source.model.null_v = float(null_v)
+            offset = ev.get("compass_offset_deg")
+            if self.compass is not None and isinstance(offset, int | float) and math.isfinite(offset):
+                self.compass._offset_deg = float(offset)  # what the standstill calibration set live
             if self.gyro_feed is not None:
                 self.gyro_feed.discard_before(self.clock.now())
             self.encoders.reset_reference()

@@ -16,7 +16,8 @@ cannot: on a live run the samples a tick consumed depend on real arrival
 times, so every tick records its instant and what it consumed::
 
     {"kind": "session", "clock_ns": ..., "simulated": true}           clock <-> capture time
-    {"kind": "ticks", "clock_ns": ..., "null_v": 2.5012, "config": {...}}  ticks start
+    {"kind": "ticks", "clock_ns": ..., "null_v": 2.5012,               ticks start, after the
+     "compass_offset_deg": 1.4, "config": {...}}                        standstill calibration
     {"kind": "tick", "i": 7, "now": 12.3, "link": "connected",
      "enc": [counter, t_s] | null,   newest encoder sample the feed holds as reference
      "gyro_n": 1234,                 gyro samples pushed so far
@@ -135,7 +136,9 @@ class CaptureSession:
         if station.gyro_source is not None:
             null_v = station.gyro_source.model.null_v
         config = _device_config(cfg)
-        self.event({"kind": "ticks", "clock_ns": self.clock.now_ns(), "null_v": null_v, "config": config})
+        offset = station.compass.heading_offset_deg if station.compass is not None else None
+        self.event({"kind": "ticks", "clock_ns": self.clock.now_ns(), "null_v": null_v,
+                    "compass_offset_deg": offset, "config": config})
         station.bridge.on_tick = self._on_tick
 
     def _on_tick(self, info: dict[str, Any]) -> None:

@@ -156,7 +156,7 @@ class NavigationBridge:
             inc = None  # frozen counters while the gyro turns: hold the pose, marked by the health
         if inc is None or not inc.t1_s > inc.t0_s:
             self._tick_info(tick, now, link, inc, None, compass)
-            self._emit_held(tick, link)
+            self._emit_held(tick, link, now)
             return
         dt = inc.t1_s - inc.t0_s
         if dt > self.limits.max_interval_s:
@@ -191,10 +191,9 @@ class NavigationBridge:
         self.counts["gyro_incomplete"] += 1
         return None
 
-    def _emit_held(self, tick: Tick, link: str) -> None:
-        """No new encoder packet this tick: repeat the last estimate of each mode, time advanced."""
+    def _emit_held(self, tick: Tick, link: str, now: float) -> None:
+        """No new encoder packet this tick: repeat the last estimate of each mode, at the tick's instant."""
         self.counts["held"] += 1
-        now = self.clock.now()
         for mode, f in self.filters.items():
             if mode not in self.last_records:  # nothing fused yet: the filter's initial state
                 result = f.result(now, {"A": "skipped", "B": "skipped"}, {"A": None, "B": None})
