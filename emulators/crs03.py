@@ -41,6 +41,7 @@ import numpy as np
 __all__ = ["Crs03Emulator"]
 
 DEG = math.pi / 180.0
+_NORMAL_BLOCK = 1024
 
 
 class Crs03Emulator:
@@ -78,6 +79,9 @@ class Crs03Emulator:
         # white noise of one-sided density N sampled at fs has variance N^2 fs / 2
         self._noise_std_deg_s = self.noise_density_deg_s_rthz * math.sqrt(float(internal_rate_hz) / 2.0)
         self._rng = np.random.default_rng(seed)
+        # standard normals drawn in blocks: the same sequence as one draw per call, far fewer calls
+        self._normals: list[float] = []
+        self._normal_i = 0
         self.drift_rad_s = 0.0
         self.saturated = False
         self.missing = False
@@ -97,11 +101,19 @@ class Crs03Emulator:
         self._stuck_v = self._live_voltage() if value else None
 
     # -- signal ---------------------------------------------------------------
+    def _standard_normal(self) -> float:
+        i = self._normal_i
+        if i >= len(self._normals):
+            self._normals = self._rng.standard_normal(_NORMAL_BLOCK).tolist()
+            i = 0
+        self._normal_i = i + 1
+        return self._normals[i]
+
     def _input_deg_s(self, *, noise: bool) -> float:
         rate = self._true_rate() * (1.0 + self.scale_error) + self.bias_rad_s + self.drift_rad_s
         rate_deg_s = rate / DEG
         if noise and self._noise_std_deg_s > 0:
-            rate_deg_s += self._noise_std_deg_s * float(self._rng.standard_normal())
+            rate_deg_s += self._noise_std_deg_s * self._standard_normal()
         return rate_deg_s
 
     def _step(self) -> None:
@@ -112,7 +124,7 @@ class Crs03Emulator:
         a = self._a if abs(dt - self.period_s) < 1e-12 else math.exp(-dt / self.tau_s)
         self._y_deg_s = a * self._y_deg_s + (1.0 - a) * self._x_deg_s
         if self.bias_drift_rad_s_per_s > 0:
-            self.drift_rad_s += self.bias_drift_rad_s_per_s * math.sqrt(dt) * float(self._rng.standard_normal())
+            self.drift_rad_s += self.bias_drift_rad_s_per_s * math.sqrt(dt) * self._standard_normal()
         self._t_last = now
         self._x_deg_s = self._input_deg_s(noise=True)
 
@@ -133,7 +145,15 @@ class Crs03Emulator:
         return self._live_voltage()
 
     def _live_voltage(self) -> float:
-        rate = self.range_deg_s if self.saturated else self.rate_deg_s()
+        if self.saturated:
+            rate = self.range_deg_s
+        else:  # rate_deg_s() inlined: every ADC conversion and CAN frame comes through here
+            dt = self._clock.now() - self._t_last
+            if dt <= 0:
+                rate = self._y_deg_s
+            else:
+                a = math.exp(-dt / self.tau_s)
+                rate = a * self._y_deg_s + (1.0 - a) * self._x_deg_s
         rate = max(-self.range_deg_s, min(self.range_deg_s, rate))
         scale = self.scale_v_per_deg_s * self.supply_v / 5.0
         volts = self.supply_v / 2.0 + self.mounting_sign * scale * rate

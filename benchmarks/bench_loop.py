@@ -1,0 +1,275 @@
+"""Benchmark of the real-time loop: the whole daemon on emulated devices, real clock.
+
+Each case runs ``run_daemon`` (emulated rig on the RealClock in this process,
+the robot driving the rectangle, JSON-lines estimates to ``os.devnull`` through
+the threaded sink) and, once the ticks run, measures for ``seconds``:
+
+* tick lateness (start of the tick - its absolute deadline) p50/p99/max and the
+  tick's compute time, from the scheduler's own statistics;
+* CPU use: process CPU time (``resource.getrusage``) over wall time, in percent
+  of one core, minus the CPU of the background load thread when there is one
+  (that thread measures its own ``time.thread_time``). The emulated devices run
+  in the same process (clock-events thread), so this is daemon + emulators: an
+  upper bound of the daemon's own use. Per-thread figures come from
+  ``/proc/self/task/<tid>/stat`` where it exists.
+
+Cases (``--matrix``)::
+
+    baseline            default scheduling, gc on, no load
+    load=cpu            a CPU-bound pure-Python thread in the same process (the GIL)
+    load=cpu si=1ms     ... with sys.setswitchinterval(0.001)      (default 5 ms)
+    load=cpu si=0.2ms   ... with sys.setswitchinterval(0.0002)
+    load=alloc          a thread making cyclic garbage (gc collections stop every thread)
+    load=alloc gc=off   ... with gc.disable() for the run
+    load=alloc gc=freeze ... gc.freeze() after start-up (long-lived objects out of the young scans)
+    fifo                SCHED_FIFO 50 for the tick thread, where permitted (else it says why)
+
+    python3 benchmarks/bench_loop.py [--seconds 60] [--rates 50,100] [--matrix]
+"""
+
+from __future__ import annotations
+
+import argparse
+import gc
+import logging
+import os
+import resource
+import sys
+import threading
+import time
+from dataclasses import dataclass, replace
+from typing import Any
+
+from firmware_bridge.config import BridgeConfig, default_config
+from firmware_bridge.runtime.daemon import run_daemon
+
+__all__ = ["LoopCase", "bench_loop", "default_matrix", "main"]
+
+_CLK_TCK = os.sysconf("SC_CLK_TCK") if hasattr(os, "sysconf") else 100
+
+
+@dataclass(frozen=True)
+class LoopCase:
+    rate_hz: float = 50.0
+    seconds: float = 60.0
+    load: str = "none"  # "none" | "cpu" | "alloc"
+    switch_interval_s: float | None = None  # None = leave Python's (5 ms)
+    gc_mode: str = "on"  # "on" | "off" | "freeze"
+    fifo_priority: int = 0
+
+    def __post_init__(self) -> None:
+        if self.load not in ("none", "cpu", "alloc"):
+            raise ValueError(f"load must be none, cpu or alloc, got {self.load!r}")
+        if self.gc_mode not in ("on", "off", "freeze"):
+            raise ValueError(f"gc_mode must be on, off or freeze, got {self.gc_mode!r}")
+        if not self.seconds > 0:
+            raise ValueError(f"seconds must be > 0, got {self.seconds!r}")
+
+    @property
+    def label(self) -> str:
+        parts = [f"{self.rate_hz:g} Hz"]
+        if self.load != "none":
+            parts.append(f"load={self.load}")
+        if self.switch_interval_s is not None:
+            parts.append(f"si={self.switch_interval_s * 1e3:g}ms")
+        if self.gc_mode != "on":
+            parts.append(f"gc={self.gc_mode}")
+        if self.fifo_priority:
+            parts.append(f"fifo={self.fifo_priority}")
+        return " ".join(parts)
+
+
+def _thread_cpu_s(native_id: int | None) -> float | None:
+    """utime + stime of one thread of this process, from /proc (Linux); None elsewhere."""
+    if native_id is None:
+        return None
+    try:
+        with open(f"/proc/self/task/{native_id}/stat", encoding="ascii") as f:
+            fields = f.read().rsplit(")", 1)[1].split()
+    except OSError:
+        return None
+    return (int(fields[11]) + int(fields[12])) / _CLK_TCK  # fields 14, 15 of stat(5)
+
+
+def _threads_by_name() -> dict[str, int | None]:
+    return {t.name: t.native_id for t in threading.enumerate()}
+
+
+class _Load(threading.Thread):
+    """Background work in the same process: pure-Python arithmetic, or cyclic garbage for the gc."""
+
+    def __init__(self, kind: str) -> None:
+        super().__init__(name=f"bench-load-{kind}", daemon=True)
+        self.kind = kind
+        self.stop = threading.Event()
+        self.cpu_s = 0.0
+        self.iterations = 0
+
+    def run(self) -> None:
+        t0 = time.thread_time()
+        n = 0
+        while not self.stop.is_set():
+            if self.kind == "cpu":
+                x = 0
+                for i in range(20_000):
+                    x += i * i
+            else:
+                for _ in range(2_000):
+                    a: list[Any] = []
+                    a.append(a)  # a reference cycle: only the cyclic gc frees it
+            n += 1
+        self.iterations = n
+        self.cpu_s = time.thread_time() - t0
+
+
+class _GcWatch:
+    """Counts the cyclic collections and their longest pause (gc.callbacks)."""
+
+    def __init__(self) -> None:
+        self.collections = 0
+        self.max_pause_s = 0.0
+        self._t0 = 0.0
+
+    def __call__(self, phase: str, info: dict[str, Any]) -> None:
+        if phase == "start":
+            self._t0 = time.perf_counter()
+        else:
+            self.collections += 1
+            self.max_pause_s = max(self.max_pause_s, time.perf_counter() - self._t0)
+
+
+def _config(case: LoopCase) -> BridgeConfig:
+    cfg = default_config()
+    return cfg.replace(
+        scheduler=replace(cfg.scheduler, rate_hz=case.rate_hz, fifo_priority=case.fifo_priority),
+        gyro=replace(cfg.gyro, null_calibration_s=0.5),
+        sinks=replace(cfg.sinks, status_period_s=0.0),
+    )
+
+
+def bench_loop(case: LoopCase) -> dict[str, Any]:
+    """Run one case; lateness percentiles, compute time and CPU use over the measured span."""
+    cfg = _config(case)
+    stop = threading.Event()
+    started = threading.Event()
+    seen: dict[str, Any] = {}
+
+    def on_started(station: Any) -> None:
+        seen["station"] = station
+        started.set()
+
+    old_si = sys.getswitchinterval()
+    gc_was_enabled = gc.isenabled()
+    result: dict[str, Any] = {"case": case.label, "rate_hz": case.rate_hz}
+    daemon = threading.Thread(target=lambda: seen.__setitem__("code", run_daemon(
+        cfg, out=os.devnull, stop_event=stop, install_signals=False, on_started=on_started,
+        duration_s=case.seconds + 60.0)), name="bench-daemon", daemon=True)
+    load = _Load(case.load) if case.load != "none" else None
+    watch = _GcWatch()
+    try:
+        if case.switch_interval_s is not None:
+            sys.setswitchinterval(case.switch_interval_s)
+        daemon.start()
+        if not started.wait(60.0):
+            raise RuntimeError("the daemon did not start its ticks within 60 s")
+        if case.gc_mode == "off":
+            gc.disable()
+        elif case.gc_mode == "freeze":
+            gc.freeze()
+        gc.callbacks.append(watch)
+        if load is not None:
+            load.start()
+        station = seen["station"]
+        names = _threads_by_name()
+        tick_id, events_id = names.get(station.scheduler.name), names.get("clock-events")
+        tick_cpu0, events_cpu0 = _thread_cpu_s(tick_id), _thread_cpu_s(events_id)
+        ticks0 = station.scheduler.ticks
+        ru0 = resource.getrusage(resource.RUSAGE_SELF)
+        wall0 = time.monotonic()
+        stop.wait(case.seconds)  # the measured span (stop is only set below)
+        wall_s = time.monotonic() - wall0
+        ru1 = resource.getrusage(resource.RUSAGE_SELF)
+        tick_cpu1, events_cpu1 = _thread_cpu_s(tick_id), _thread_cpu_s(events_id)
+        ticks = station.scheduler.ticks - ticks0
+        if load is not None:
+            load.stop.set()
+            load.join()
+        summary = station.scheduler.stats.summary().to_dict()
+        process_cpu_s = (ru1.ru_utime + ru1.ru_stime) - (ru0.ru_utime + ru0.ru_stime)
+        load_cpu_s = load.cpu_s if load is not None else 0.0
+        daemon_cpu_s = max(process_cpu_s - load_cpu_s, 0.0)
+        result.update(
+            seconds=wall_s, ticks=ticks, expected_ticks=round(wall_s * case.rate_hz),
+            lateness_p50_ms=summary["lateness_p50_ms"], lateness_p99_ms=summary["lateness_p99_ms"],
+            lateness_max_ms=summary["lateness_max_ms"], compute_p50_ms=summary["compute_p50_ms"],
+            compute_p99_ms=summary["compute_p99_ms"], overruns=summary["overruns"],
+            skipped_ticks=summary["skipped_ticks"],
+            cpu_pct=100.0 * daemon_cpu_s / wall_s, process_cpu_pct=100.0 * process_cpu_s / wall_s,
+            load_cpu_pct=100.0 * load_cpu_s / wall_s,
+            tick_thread_cpu_pct=None if tick_cpu0 is None or tick_cpu1 is None
+            else 100.0 * (tick_cpu1 - tick_cpu0) / wall_s,
+            events_thread_cpu_pct=None if events_cpu0 is None or events_cpu1 is None
+            else 100.0 * (events_cpu1 - events_cpu0) / wall_s,
+            realtime=dict(station.scheduler.realtime_result),
+            gc_collections=watch.collections, gc_max_pause_ms=watch.max_pause_s * 1e3,
+        )
+    finally:
+        if watch in gc.callbacks:
+            gc.callbacks.remove(watch)
+        stop.set()
+        if load is not None and load.is_alive():
+            load.stop.set()
+            load.join()
+        daemon.join(30.0)
+        sys.setswitchinterval(old_si)
+        if case.gc_mode == "freeze":
+            gc.unfreeze()
+        if gc_was_enabled:
+            gc.enable()
+    result["exit_code"] = seen.get("code")
+    return result
+
+
+def default_matrix(rates: tuple[float, ...] = (50.0, 100.0), seconds: float = 60.0, *,
+                   full: bool = True) -> list[LoopCase]:
+    cases: list[LoopCase] = []
+    for rate in rates:
+        cases.append(LoopCase(rate, seconds))
+        if not full:
+            continue
+        cases += [LoopCase(rate, seconds, load="cpu"),
+                  LoopCase(rate, seconds, load="cpu", switch_interval_s=0.001),
+                  LoopCase(rate, seconds, load="cpu", switch_interval_s=0.0002),
+                  LoopCase(rate, seconds, load="alloc"),
+                  LoopCase(rate, seconds, load="alloc", gc_mode="off"),
+                  LoopCase(rate, seconds, load="alloc", gc_mode="freeze"),
+                  LoopCase(rate, seconds, fifo_priority=50)]
+    return cases
+
+
+def _fmt(r: dict[str, Any]) -> str:
+    rt = ", ".join(f"{k}: {v}" for k, v in r["realtime"].items())
+    tick_cpu = "-" if r["tick_thread_cpu_pct"] is None else f"{r['tick_thread_cpu_pct']:.1f}"
+    return (f"{r['case']:<28} {r['ticks']:>6} {r['lateness_p50_ms']:>7.3f} {r['lateness_p99_ms']:>7.3f} "
+            f"{r['lateness_max_ms']:>8.2f} {r['compute_p99_ms']:>8.3f} {r['overruns']:>5} "
+            f"{r['cpu_pct']:>6.1f} {tick_cpu:>6} {r['gc_collections']:>5} {r['gc_max_pause_ms']:>6.2f}  {rt}")
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--seconds", type=float, default=60.0, help="measured span per case (default 60)")
+    parser.add_argument("--rates", default="50,100", help="comma-separated tick rates (Hz)")
+    parser.add_argument("--matrix", action="store_true",
+                        help="also the load / switch-interval / gc / SCHED_FIFO cases at each rate")
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=logging.ERROR)
+    rates = tuple(float(r) for r in args.rates.split(","))
+    print(f"{'case':<28} {'ticks':>6} {'p50 ms':>7} {'p99 ms':>7} {'max ms':>8} {'comp p99':>8} {'over':>5} "
+          f"{'cpu %':>6} {'tick %':>6} {'gc n':>5} {'gc ms':>6}  (lateness; cpu = process minus load thread, emulators included)")
+    for case in default_matrix(rates, args.seconds, full=args.matrix):
+        print(_fmt(bench_loop(case)), flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

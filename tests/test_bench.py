@@ -1,0 +1,109 @@
+"""``firmware-bridge bench``: the JSON has the documented keys and sane values on a tiny workload.
+
+Not a timing assertion: the figures are only checked to be positive, finite
+and consistent with what was asked (row sizes, the rate run), and the
+correctness checks the benchmarks make (FilterPy equality, replay identical to
+the live run) are checked to have passed.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from argparse import Namespace
+
+import pytest
+
+from firmware_bridge import bench
+from firmware_bridge.bench import Workload, format_table, run_benchmarks
+
+TINY = Workload(ikf_steps=20, batched_ns=(1, 10), batched_steps=3, replay_laps=1, simulate_repeats=1,
+                simulate_all_modes=False, loop_seconds=0.5, loop_rates_hz=(50.0,), loop_cpu_rate_hz=10.0,
+                loop_fifo=False)
+
+
+def _positive(x) -> bool:
+    return isinstance(x, float) and math.isfinite(x) and x > 0
+
+
+@pytest.fixture(scope="module")
+def tiny_result():
+    return run_benchmarks(workload=TINY)
+
+
+def test_every_documented_key_is_there_with_the_right_type(tiny_result):
+    res = json.loads(json.dumps(tiny_result, default=str))  # survives the JSON round trip
+    assert res["errors"] == {}, res["errors"]
+    ikf = res["ikf_step"]
+    assert _positive(ikf["project_us"])
+    if ikf["filterpy_us"] is None:
+        assert "filterpy" in ikf["note"].lower()
+    else:
+        assert _positive(ikf["filterpy_us"])
+        assert ikf["ratio"] == pytest.approx(ikf["project_us"] / ikf["filterpy_us"])
+        assert ikf["max_diff"] < 1e-12
+    assert res["batched"]["n"] == 10 and isinstance(res["batched"]["n"], int)
+    assert _positive(res["batched"]["steps_per_s"])
+    assert [r["n"] for r in res["batched_all"]] == [1, 10]
+    assert _positive(res["replay_x_realtime"])
+    assert _positive(res["simulate_x_realtime"])
+    assert res["loop"]["rate_hz"] == 50.0
+    assert isinstance(res["loop"]["lateness_p99_ms"], float) and res["loop"]["lateness_p99_ms"] >= 0.0
+
+
+def test_replay_row_replays_the_capture_it_made_and_matches_the_live_run(tiny_result):
+    rep = tiny_result["replay"]
+    # one rectangle lap is about 75 s of capture; the replay covered it with one record per tick
+    assert 60.0 < rep["live"]["sim_s"] < 100.0
+    assert rep["replay"]["capture_s"] == pytest.approx(rep["live"]["sim_s"], abs=2.0)
+    assert rep["replay"]["ticks"] == rep["replay"]["records"] > 500
+    assert rep["replay"]["identical"] is True
+    assert tiny_result["replay_x_realtime"] == rep["replay"]["x_realtime"]
+
+
+def test_loop_row_ran_the_asked_rates_with_every_tick(tiny_result):
+    cases = {c["rate_hz"]: c for c in tiny_result["loop_cases"]}
+    assert set(cases) == {50.0, 10.0}
+    for rate, c in cases.items():
+        assert c["exit_code"] == 0
+        # ticks over the measured span: the rate times the span, give or take the edges
+        assert abs(c["ticks"] - rate * c["seconds"]) <= 2
+        assert c["lateness_p50_ms"] <= c["lateness_p99_ms"] <= c["lateness_max_ms"]
+        assert c["cpu_pct"] >= 0.0
+    assert tiny_result["loop"]["cpu_rate_hz"] == 10.0
+    assert tiny_result["loop"]["cpu_pct"] == cases[10.0]["cpu_pct"]
+
+
+def test_a_row_that_fails_is_reported_and_the_others_still_run(monkeypatch):
+    def broken(w, out):
+        raise RuntimeError("no such thing")
+
+    monkeypatch.setattr(bench, "_ROWS", (("ikf_step", broken), ("batched", bench._row_batched)))
+    res = run_benchmarks(workload=TINY)
+    assert res["errors"] == {"ikf_step": "RuntimeError: no such thing"}
+    assert res["ikf_step"]["project_us"] is None
+    assert _positive(res["batched"]["steps_per_s"])
+    table = format_table(res)
+    ikf_line = next(line for line in table.splitlines() if line.startswith("ikf_step"))
+    assert "not available" in ikf_line and "no such thing" in ikf_line
+
+
+def test_table_judges_each_figure_against_its_target():
+    res = {"ikf_step": {"project_us": 30.0, "filterpy_us": 75.0, "ratio": 0.4},
+           "batched": {"n": 1000, "steps_per_s": 1.5e6}, "batched_all": [{"n": 1000, "steps_per_s": 1.5e6}],
+           "replay_x_realtime": None, "simulate_x_realtime": 120.0,
+           "loop": {"rate_hz": 50.0, "lateness_p99_ms": 0.4}, "errors": {"replay": "skipped"}}
+    lines = {line.split()[0]: line for line in format_table(res).splitlines()[1:]}
+    assert lines["ikf_step"].endswith("meets")  # 0.4 <= 0.5
+    assert lines["batched"].endswith("MISSES")  # 1.5e6 < 2e6
+    assert lines["simulate"].endswith("meets")  # 120 >= 100
+    assert lines["loop"].endswith("meets")  # 0.4 ms < 1 ms
+    assert "not available" in lines["replay"] and lines["replay"].endswith("-")
+
+
+def test_cli_json_prints_one_parsable_document(monkeypatch, capsys):
+    monkeypatch.setattr(bench, "run_benchmarks", lambda quick, progress=None: {
+        "ikf_step": {"project_us": 1.0, "filterpy_us": None, "ratio": None}, "quick": quick})
+    assert bench.bench_command(Namespace(quick=True, json=True)) == 0
+    doc = json.loads(capsys.readouterr().out)
+    assert doc == {"ikf_step": {"project_us": 1.0, "filterpy_us": None, "ratio": None}, "quick": True}
