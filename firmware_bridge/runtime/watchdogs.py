@@ -84,6 +84,7 @@ class StuckDetector:
         self._last: Hashable | None = None
         self.run = 0
         self.run_moving = 0
+        self.max_run = 0  # longest run of identical readings seen (diagnostics)
         self.last_arrival_s: float | None = None
         self.readings = 0
         self.stuck = False
@@ -103,6 +104,7 @@ class StuckDetector:
                 self.run = 1
                 self.run_moving = 1 if moving else 0
             self._last = raw
+            self.max_run = max(self.max_run, self.run)
             lim = self.limits
             stuck = self.run_moving >= lim.identical_n or (
                 lim.still_identical_n is not None and self.run >= lim.still_identical_n)
