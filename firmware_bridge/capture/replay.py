@@ -39,10 +39,11 @@ from pathlib import Path
 from typing import Any
 
 from firmware_bridge.capture import linktypes as lt
-from firmware_bridge.capture.reader import read_capture
+from firmware_bridge.capture.pcapng import EPB_INBOUND, EPB_OUTBOUND, PcapngReader
+from firmware_bridge.capture.reader import capture_files, decode_payload, read_capture
 from firmware_bridge.config import BridgeConfig, CompassConfig, GyroConfig, RobotConfig, SchedulerConfig
 from firmware_bridge.devices.samples import EncoderSample
-from firmware_bridge.errors import BridgeError, CaptureError
+from firmware_bridge.errors import BridgeError, CaptureError, DecodeError
 from firmware_bridge.runtime.bridge import NavigationBridge
 from firmware_bridge.runtime.clock import SimClock
 from firmware_bridge.runtime.scheduler import Tick
@@ -416,10 +417,14 @@ class CaptureReplay:
         if self.on_record is not None:
             self.on_record(rec)
 
-    def _on_serial(self, rec: Any) -> None:
-        if rec.direction != "in":
+    # Handlers take raw pcapng packets (no per-record decode objects: replay must be fast).
+    def _on_serial(self, pkt: Any) -> None:
+        if pkt.flags is None or pkt.flags & 3 != EPB_INBOUND:
             return
-        self.stream.feed(rec.payload.data)
+        data = pkt.data
+        if len(data) < lt.RTAC_HEADER_LEN:
+            raise DecodeError(f"RTAC serial record of {len(data)} bytes is shorter than its header")
+        self.stream.feed(data[lt.RTAC_HEADER_LEN:])
         self.robot.service()
         state = self.robot.state
         if state != self._last_state:
@@ -427,27 +432,34 @@ class CaptureReplay:
                 self._enc_q.append(_RESET)
             self._last_state = state
 
-    def _on_i2c(self, rec: Any, pending: dict[int, int]) -> None:
-        p = rec.payload
-        if isinstance(p, lt.I2cEvent):
-            m = _ADDR_RE.search(rec.comment or "")
+    def _on_i2c(self, pkt: Any) -> None:
+        raw = pkt.data
+        if len(raw) < 5:
+            raise DecodeError(f"I2C record of {len(raw)} bytes is shorter than its 5-byte header")
+        pending = self._pending_reg
+        if raw[0] & lt.I2C_EVENT_RECORD:
+            m = _ADDR_RE.search(pkt.comment or "")
             if m is None:
                 self.result.stats["i2c_events_unattributed"] += 1
                 return
             addr = int(m.group(1), 16)
-            err = next((e for bit, e in _EVENT_ERRNO.items() if p.flags & bit), errno.EIO)
+            flags = int.from_bytes(raw[1:5], "big")
+            err = next((e for bit, e in _EVENT_ERRNO.items() if flags & bit), errno.EIO)
             self.result.stats["i2c_errors"] += 1
             pending.pop(addr, None)
             self.bus.fail(addr, err)
             self._read_device(addr)
             self.bus.done()
             return
-        if not p.is_read:
-            if len(p.data) == 1:
-                pending[p.address] = p.data[0]
+        if len(raw) < 6:
+            raise DecodeError("I2C data record has no address byte")
+        addr = raw[5] >> 1
+        if not raw[4] & lt.I2C_M_RD:
+            if len(raw) == 7:
+                pending[addr] = raw[6]
             return
-        self.bus.expect(p.address, pending.pop(p.address, None), p.data)
-        self._read_device(p.address)
+        self.bus.expect(addr, pending.pop(addr, None), raw[6:])
+        self._read_device(addr)
         self.bus.done()
 
     def _read_device(self, addr: int) -> None:
@@ -460,16 +472,23 @@ class CaptureReplay:
         else:
             self.result.stats["i2c_other_device"] += 1
 
-    def _on_can(self, rec: Any) -> None:
-        if rec.direction == "out" or self.cfg.gyro.source != "can-adc" or self.gyro_source is None:
+    def _on_can(self, pkt: Any) -> None:
+        if pkt.flags is not None and pkt.flags & 3 == EPB_OUTBOUND:
+            return
+        if self.cfg.gyro.source != "can-adc" or self.gyro_source is None:
             return
         import can
 
-        f = rec.payload
+        f = lt.decode_can(pkt.data)
         msg = can.Message(arbitration_id=f.arbitration_id, data=f.data, is_extended_id=f.is_extended,
                           is_remote_frame=f.is_remote, is_error_frame=f.is_error, is_fd=f.is_fd,
                           dlc=f.dlc if f.is_remote and f.dlc is not None else len(f.data), check=False)
         self.gyro_source.handle_message(msg)
+
+    def _on_pdu(self, pkt: Any) -> None:
+        payload = decode_payload(lt.LINKTYPE_WIRESHARK_UPPER_PDU, pkt.data)
+        if isinstance(payload, dict):
+            self._on_event(payload)
 
     def _on_event(self, ev: dict[str, Any]) -> None:
         kind = ev.get("kind")
@@ -510,50 +529,59 @@ class CaptureReplay:
     # -- the loop ------------------------------------------------------------------------------
     def run(self) -> ReplayResult:
         res = self.result
-        reader = read_capture(self.path)
-        pending: dict[int, int] = {}
-        handlers: dict[tuple[str, int], Callable[[Any], None] | None] = {}
+        self._pending_reg: dict[int, int] = {}
+        handlers: dict[tuple[int, int], Callable[[Any], None] | None] = {}
         first_ns = last_ns = None
         wall0 = time.perf_counter()
         n = 0
+        clock = self.clock
+        files = capture_files(self.path)
         try:
-            for rec in reader:
-                n += 1
-                if self.progress is not None and n % 4096 == 0:
-                    self.progress(n)
-                if rec.error is not None:
-                    res.stats["undecodable_records"] += 1
-                    continue
-                if self._offset_ns is None:
-                    self._offset_ns = -rec.t_ns
-                t_ns = rec.t_ns + self._offset_ns
-                if first_ns is None:
-                    first_ns = rec.t_ns
-                last_ns = rec.t_ns
-                if self.realtime:
-                    ahead = (rec.t_ns - first_ns) / 1e9 - (time.perf_counter() - wall0)
-                    if ahead > 0:
-                        time.sleep(ahead)
-                key = (rec.interface, rec.linktype)
-                handler = handlers.get(key, ...)
-                if handler is ...:
-                    handler = handlers[key] = self._handler_for(rec, pending)
-                if handler is None:
-                    res.stats["ignored_records"] += 1
-                    continue
-                if t_ns > self.clock._now_ns:
-                    self.clock.set_ns(t_ns)
+            for path in files:
+                reader = PcapngReader(path)
+                handlers.clear()  # interface ids are per file (each rotated file has its own IDBs)
                 try:
-                    handler(rec)
-                except (BridgeError, ValueError, TypeError, KeyError, IndexError, OverflowError) as exc:
-                    res.stats["bad_records"] += 1
-                    if res.stats["bad_records"] <= 5:
-                        res.warnings.append(f"{rec.file} at offset {rec.offset}: record not replayed: {exc!r}")
+                    for pkt in reader:
+                        n += 1
+                        if self.progress is not None and n % 4096 == 0:
+                            self.progress(n)
+                        iface = pkt.interface
+                        key = (iface.index, iface.linktype)
+                        handler = handlers.get(key, ...)
+                        if handler is ...:
+                            handler = handlers[key] = self._handler_for(iface, str(path))
+                        if handler is None:
+                            res.stats["ignored_records"] += 1
+                            continue
+                        t = pkt.t_ns
+                        if self._offset_ns is None:
+                            self._offset_ns = -t
+                        if first_ns is None:
+                            first_ns = t
+                        last_ns = t
+                        if self.realtime:
+                            ahead = (t - first_ns) / 1e9 - (time.perf_counter() - wall0)
+                            if ahead > 0:
+                                time.sleep(ahead)
+                        t += self._offset_ns
+                        if t > clock._now_ns:
+                            clock.set_ns(t)
+                        try:
+                            handler(pkt)
+                        except DecodeError as exc:
+                            res.stats["undecodable_records"] += 1
+                            if res.stats["undecodable_records"] <= 5:
+                                res.warnings.append(f"{path} at offset {pkt.offset}: {iface.name}: {exc}")
+                        except (BridgeError, ValueError, TypeError, KeyError, IndexError, OverflowError) as exc:
+                            res.stats["bad_records"] += 1
+                            if res.stats["bad_records"] <= 5:
+                                res.warnings.append(f"{path} at offset {pkt.offset}: record not replayed: {exc!r}")
+                finally:
+                    res.warnings.extend(reader.warnings)
         except CaptureError as exc:
             if res.ticks == 0 and n <= 1:
                 raise
             res.warnings.append(f"stopped early: {exc}")
-        res.warnings.extend(reader.warnings)
         res.wall_s = time.perf_counter() - wall0
         if first_ns is not None and last_ns is not None:
             res.duration_s = (last_ns - first_ns) / 1e9
@@ -569,17 +597,17 @@ class CaptureReplay:
             res.warnings.append(f"{self.path}: no recorded ticks (the run ended or was killed before they started)")
         return res
 
-    def _handler_for(self, rec: Any, pending: dict[int, int]) -> Callable[[Any], None] | None:
-        lt_ = rec.linktype
-        if lt_ == lt.LINKTYPE_RTAC_SERIAL:
+    def _handler_for(self, iface: Any, path: str) -> Callable[[Any], None] | None:
+        kind = iface.linktype
+        if kind == lt.LINKTYPE_RTAC_SERIAL:
             return self._on_serial
-        if lt_ == lt.LINKTYPE_I2C_LINUX:
-            return lambda r: self._on_i2c(r, pending)
-        if lt_ == lt.LINKTYPE_CAN_SOCKETCAN:
+        if kind == lt.LINKTYPE_I2C_LINUX:
+            return self._on_i2c
+        if kind == lt.LINKTYPE_CAN_SOCKETCAN:
             return self._on_can
-        if lt_ == lt.LINKTYPE_WIRESHARK_UPPER_PDU:
-            return lambda r: self._on_event(r.payload) if isinstance(r.payload, dict) else None
-        self.result.warnings.append(f"interface {rec.interface!r} (link type {lt_}) is not replayed")
+        if kind == lt.LINKTYPE_WIRESHARK_UPPER_PDU:
+            return self._on_pdu
+        self.result.warnings.append(f"{path}: interface {iface.name!r} has link type {kind}, which is not replayed")
         return None
 
 
