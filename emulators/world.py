@@ -331,8 +331,11 @@ class World(DiffDriveBody):
 
     def sync(self) -> None:
         """Step to the clock's now (no-op without a clock)."""
-        if self.clock is not None:
-            self.step_to(self.clock.now())
+        clock = self.clock
+        if clock is not None:
+            now = clock.now()
+            if now > self.t_s:  # step_to would do nothing otherwise (checked here: a hot path)
+                self.step_to(now)
 
     # -- commands -------------------------------------------------------------------
     def set_wheel_speeds(self, left_m_s: float, right_m_s: float) -> None:
