@@ -251,6 +251,17 @@ def format_table(res: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
+def _finite(value: Any) -> Any:
+    """NaN/inf -> None, recursively, so that ``--json`` is strict JSON."""
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    if isinstance(value, dict):
+        return {k: _finite(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_finite(v) for v in value]
+    return value
+
+
 def bench_command(args: Any) -> int:
     """CLI entry: ``firmware-bridge bench [--quick] [--json]``."""
     quiet = bool(getattr(args, "json", False))
@@ -263,7 +274,7 @@ def bench_command(args: Any) -> int:
 
     res = run_benchmarks(bool(getattr(args, "quick", False)), progress=progress)
     if quiet:
-        print(json.dumps(res, default=str, indent=1))
+        print(json.dumps(_finite(res), default=str, indent=1, allow_nan=False))
     else:
         print(format_table(res))
     return 0

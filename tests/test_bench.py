@@ -107,3 +107,12 @@ def test_cli_json_prints_one_parsable_document(monkeypatch, capsys):
     assert bench.bench_command(Namespace(quick=True, json=True)) == 0
     doc = json.loads(capsys.readouterr().out)
     assert doc == {"ikf_step": {"project_us": 1.0, "filterpy_us": None, "ratio": None}, "quick": True}
+
+
+def test_cli_json_is_strict_json_when_a_figure_is_infinite(monkeypatch, capsys):
+    monkeypatch.setattr(bench, "run_benchmarks", lambda quick, progress=None: {
+        "replay_x_realtime": float("inf"), "rows": [float("nan"), 2.0]})
+    assert bench.bench_command(Namespace(quick=True, json=True)) == 0
+    out = capsys.readouterr().out
+    assert "Infinity" not in out and "NaN" not in out
+    assert json.loads(out) == {"replay_x_realtime": None, "rows": [None, 2.0]}
