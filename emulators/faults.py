@@ -45,7 +45,7 @@ from firmware_bridge.runtime.missions import make_mission
 from firmware_bridge.transport.faults import FaultSchedule, FaultTaps, FaultWindow
 
 __all__ = ["Fault", "SENSOR_FAULTS", "TRANSPORT_FAULTS", "STANDARD_CAMPAIGN", "FaultCampaign", "CampaignResult",
-           "run_campaign", "format_table"]
+           "run_campaign", "format_table", "run_soak"]
 
 Switch = Callable[[EmulatedRig], None]
 
@@ -348,3 +348,126 @@ def format_table(result: CampaignResult) -> str:
                  f"{result.final_error_clean_m:.3f} m fault-free; records {result.records}, "
                  f"reader errors {result.reader_errors}, non-SPD covariances {result.invalid_cov}")
     return "\n".join(lines)
+
+
+# -- soak ------------------------------------------------------------------------------------------
+def _rss_bytes() -> int:
+    try:
+        with open("/proc/self/statm") as f:
+            return int(f.read().split()[1]) * 4096
+    except OSError:  # not Linux
+        import resource
+
+        return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+
+
+def _queue_sizes(station: Any, rig: EmulatedRig) -> dict[str, int]:
+    out = {"encoder_feed": len(station.encoders._pending),
+           "gyro_source_queue": len(station.gyro_source._queue) if station.gyro_source is not None else 0,
+           "clock_heap": len(station.clock._heap), "truth_rows": len(rig.world.truth),
+           "commands_seen": len(rig.pioneer.commands_seen)}
+    integ = getattr(station.gyro_feed, "_integrator", None)
+    for name in ("_t", "_times", "_samples", "_buf"):
+        if hasattr(integ, name):
+            out["gyro_integrator"] = len(getattr(integ, name))
+    return out
+
+
+def run_soak(duration_s: float, *, seed: int = 1, sample_every_s: float = 300.0, fault_gap_s: float = 240.0,
+             capture_path: str | None = None, config: BridgeConfig | None = None,
+             progress: Callable[[float], None] | None = None) -> dict[str, Any]:
+    """A long lockstep run: random drives and pauses, sensor and transport faults sprinkled at random.
+
+    Returns samples of (sim time, RSS bytes, queue lengths, position error, pose NEES),
+    the counts, and the checks (no reader error, every covariance SPD).
+    """
+    import random as _random
+
+    cfg = config or default_config()
+    rng = _random.Random(seed)
+    clock = SimClock()
+    rig = EmulatedRig(clock, RigOptions(seed=seed, can_enabled=False))
+    stream_faults = FaultSchedule.random(clock, seed=seed, start_s=30.0, end_s=duration_s,
+                                         kinds=("corrupt", "drop", "split", "duplicate", "truncate"),
+                                         mean_gap_s=fault_gap_s, mean_duration_s=2.0, probability=0.2,
+                                         direction="rx")
+    i2c_faults = FaultSchedule.random(clock, seed=seed + 7, start_s=30.0, end_s=duration_s,
+                                      kinds=("corrupt", "drop", "stall", "truncate"), mean_gap_s=fault_gap_s,
+                                      mean_duration_s=2.0, probability=0.2, direction="rx")
+    capture = None
+    if capture_path:
+        from firmware_bridge.capture.session import CaptureSession
+
+        capture = CaptureSession(capture_path, clock=clock, threaded=False)
+    taps = FaultTaps(stream=stream_faults, i2c=i2c_faults, inner=capture)
+    sensor_names = [n for n in SENSOR_FAULTS if n != "encoders_frozen"]
+    faults, t = [], 60.0
+    while t < duration_s - 60.0:
+        faults.append(Fault(rng.choice(sensor_names), t, rng.uniform(0.5, 5.0)))
+        t += rng.expovariate(1.0 / fault_gap_s) + 10.0
+    bad = {"cov": 0, "records": 0}
+    last: dict[str, Any] = {}
+
+    def keep(rec: dict[str, Any]) -> None:
+        bad["records"] += 1
+        if not _spd(rec["cov"]):
+            bad["cov"] += 1
+        last["rec"] = rec
+
+    errors = _ErrorCounter()
+    logging.getLogger("firmware_bridge").addHandler(errors)
+    station = build_station(cfg, clock, modes=["ogc"], rig=rig, on_record=keep, capture=taps)
+    samples: list[dict[str, Any]] = []
+    try:
+        station.start_readers_simulated()
+        station.robot.connect(timeout_s=15.0)
+        station.calibrate_gyro_null(cfg.gyro.null_calibration_s)
+        if capture is not None:
+            capture.attach_ticks(station)
+        station.start_ticks_simulated()
+        t0 = clock.now()
+        FaultCampaign(rig, clock, faults, t0_s=t0).start()
+        mission, k, next_sample = None, 0, t0
+        while clock.now() < t0 + duration_s:
+            if mission is None:
+                k += 1
+                mission = (make_mission("idle", duration_s=rng.uniform(5.0, 60.0)) if rng.random() < 0.2
+                           else make_mission("random", seed=seed * 1000 + k, segments=8, half_size_m=1.5))
+                mission.start(station.robot, clock.now())
+            clock.advance(0.1)
+            if mission.update(clock.now(), station.robot.latest_status):
+                mission = None
+            if clock.now() >= next_sample:
+                next_sample += sample_every_s
+                rec = last.get("rec")
+                rig.world.sync()
+                truth = rig.world.truth.as_array()[-200:]  # the truth at the record's time, not now
+                if rec is not None:
+                    x, y, th = (float(np.interp(rec["t"], truth[:, 0], truth[:, i])) for i in (1, 2, 3))
+                sample = {"t_s": clock.now() - t0, "rss_bytes": _rss_bytes(), "queues": _queue_sizes(station, rig)}
+                if rec is not None:
+                    e = np.array([rec["x_m"] - x, rec["y_m"] - y,
+                                  (rec["theta_rad"] - th + math.pi) % (2 * math.pi) - math.pi])
+                    sample["error_m"] = float(math.hypot(e[0], e[1]))
+                    sample["nees"] = float(e @ np.linalg.solve(np.asarray(rec["cov"]), e))
+                    sample["nees_heading"] = float(e[2] ** 2 / rec["cov"][2][2])
+                    sample["heading_error_deg"] = float(abs(math.degrees(e[2])))
+                samples.append(sample)
+                if progress is not None:
+                    progress(clock.now() - t0)
+        station.stop()
+        clock.advance(0.2)
+    finally:
+        station.close()
+        if capture is not None:
+            capture.close()
+        logging.getLogger("firmware_bridge").removeHandler(errors)
+    full_p_ok = all(_spd(f.P.tolist()) for f in station.filters.values())
+    counts = {"bridge": dict(station.bridge.counts), "robot": dict(station.robot.stats),
+              "filter": dict(station.filters["ogc"].counts), "emulator": dict(rig.pioneer.stats),
+              "transport": {"stream": dict(stream_faults.counts), "i2c": dict(i2c_faults.counts)},
+              "sensor_faults": dict(Counter(f.name for f in faults))}
+    rig.close()
+    return {"duration_s": duration_s, "samples": samples, "counts": counts, "reader_errors": errors.n,
+            "records": bad["records"], "non_spd": bad["cov"], "full_covariance_spd": full_p_ok,
+            "faults": len(faults)}
