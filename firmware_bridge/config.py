@@ -275,6 +275,8 @@ def load_config(path: str | Path) -> BridgeConfig:
         raise ConfigError(f"not UTF-8 text (byte {exc.start})", source=str(p)) from None
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"not valid TOML: {exc}", source=str(p)) from None
+    except RecursionError:  # tomllib recurses on nested arrays/tables: a hostile file must not crash us
+        raise ConfigError("not valid TOML: nested too deeply", source=str(p)) from None
     return parse_config(data, str(p))
 
 
