@@ -265,14 +265,20 @@ def _finite(value: Any) -> Any:
 def bench_command(args: Any) -> int:
     """CLI entry: ``firmware-bridge bench [--quick] [--json]``."""
     quiet = bool(getattr(args, "json", False))
-    logging.getLogger("firmware_bridge").setLevel(logging.ERROR)
-    logging.getLogger("emulators").setLevel(logging.ERROR)
+    loggers = [logging.getLogger(name) for name in ("firmware_bridge", "emulators")]
+    levels = [lg.level for lg in loggers]
+    for lg in loggers:  # the benchmarks' own warnings (deliberate overloads) are not news
+        lg.setLevel(logging.ERROR)
 
     def progress(name: str) -> None:
         if not quiet:
             print(f"running {name} ...", file=sys.stderr, flush=True)
 
-    res = run_benchmarks(bool(getattr(args, "quick", False)), progress=progress)
+    try:
+        res = run_benchmarks(bool(getattr(args, "quick", False)), progress=progress)
+    finally:
+        for lg, level in zip(loggers, levels):
+            lg.setLevel(level)
     if quiet:
         print(json.dumps(_finite(res), default=str, indent=1, allow_nan=False))
     else:

@@ -91,6 +91,8 @@ class ReferenceIKF:
                     out["A"] = "applied"
                 else:
                     out["A"] = "rejected"
+                    self.nav.theta_rad -= y  # follow the gyro over a rejected interval
+                    self.P[2, 2] += cfg.noise.gyro_arw_rad_per_rtsec ** 2 * dt
         if cfg.mode == "ogc":
             if compass is None:
                 out["B"] = "skipped"

@@ -41,7 +41,7 @@ def test_run_without_config_gives_one_estimate_per_tick_and_stops_cleanly(tmp_pa
                 stop.wait(0.05)
         threading.Thread(target=watch, name="watch-ticks", daemon=True).start()
 
-    caplog.set_level("INFO")
+    caplog.set_level("INFO", logger="firmware_bridge.daemon")
     code = run_daemon(cfg, out=str(out), stop_event=stop, install_signals=False, on_started=started,
                       duration_s=30)
     assert code == 0

@@ -92,6 +92,13 @@ class Cmps03Compass:
     def heading_offset_deg(self) -> float | None:
         return self._offset_deg
 
+    @heading_offset_deg.setter
+    def heading_offset_deg(self, value: float | None) -> None:
+        """Set the offset (e.g. from an average at standstill); None captures it from the next reading."""
+        if value is not None and not math.isfinite(value):
+            raise ValueError(f"heading_offset_deg must be finite, got {value!r}")
+        self._offset_deg = value
+
     def _translate(self, exc: OSError) -> TransportError:
         if isinstance(exc, TransportError):
             return exc

@@ -256,8 +256,12 @@ class BatchedIKF:
             y = np.where(gyro, dth_o - dpsi, 0.0)
             nis = y * y / s
             accept = gyro & (nis <= cfg.gate_a_chi2)
-            code_a[gyro & ~accept] = _REJECTED
+            rejected = gyro & ~accept
+            code_a[rejected] = _REJECTED
             self._update(u, s, y, accept)
+            if rejected.any():  # follow the gyro over a rejected interval (see IndirectKalmanFilter)
+                self.theta_rad -= np.where(rejected, y, 0.0)
+                self.P[2, 2] += np.where(rejected, noise.gyro_arw_rad_per_rtsec ** 2 * dt_s, 0.0)
         # ---- update B ----
         if cfg.update_b_on:
             self._compass(comp, dt_s, code_b)

@@ -10,7 +10,8 @@ One :meth:`IndirectKalmanFilter.step` per fixed-rate tick::
     update B       z2 = wrap(theta - theta_C)  (mode ogc; gated, non-latching)
     feedback
 
-Update outcomes in ``StepResult.updates``: ``applied``, ``rejected`` (gate;
+Update outcomes in ``StepResult.updates``: ``applied``, ``rejected`` (gate; for update A the heading
+then follows the gyro over that interval, nothing is learnt;
 counted in ``counts``), ``skipped`` (input missing), ``off`` (mode), and for B
 ``reset`` (heading reset to a recovered compass). A non-finite gyro or compass
 value is treated as missing; non-finite encoder increments or ``dt_s <= 0``
@@ -214,8 +215,13 @@ class IndirectKalmanFilter:
                     upd_a = "applied"
                     self.counts["A_applied"] += 1
                 else:
+                    # The encoders and the gyro disagree beyond the gate: a bump or a slip turned the
+                    # robot in a way the encoders did not see. Learn nothing from it, but follow the gyro
+                    # over this interval (gyrodometry), and the heading carries the gyro increment's noise.
                     upd_a = "rejected"
                     self.counts["A_rejected"] += 1
+                    self.nav.theta_rad -= y
+                    self.P[2, 2] += noise.gyro_arw_rad_per_rtsec ** 2 * dt_s
         if self._b_on:
             if compass_heading_rad is None:
                 upd_b = "skipped"

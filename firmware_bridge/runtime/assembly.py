@@ -19,6 +19,7 @@ Readers (device I/O never happens on the tick thread):
 from __future__ import annotations
 
 import logging
+import math
 import threading
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -85,6 +86,7 @@ class Station:
     _stop: threading.Event = field(default_factory=threading.Event)
     _handles: list[Any] = field(default_factory=list)
     null_calibration: Any = None
+    compass_auto_offset: bool = False
 
     # -- simulated clock -------------------------------------------------------------
     def start_simulated(self) -> None:
@@ -113,10 +115,16 @@ class Station:
         feeds are re-based so no sample converted with the old null is fused.
         Returns None when there is no gyro or ``duration_s`` is 0.
         """
-        if self.gyro_source is None or duration_s <= 0:
+        if duration_s <= 0 or (self.gyro_source is None and self.compass is None):
             return None
         counts: list[int] = []
-        self.gyro_source.add_listener(lambda s: counts.append(s.counts))
+        bearings: list[float] = []
+        if self.gyro_source is not None:
+            self.gyro_source.add_listener(lambda s: counts.append(s.counts))
+        compass_listener = None
+        if self.compass_feed is not None and self.compass_auto_offset:
+            compass_listener = bearings.append
+            self.compass_feed.bearing_listeners.append(compass_listener)
         first_enc = self.robot.latest_encoder
         if self.clock.simulated:
             self.clock.advance(duration_s)
@@ -126,10 +134,21 @@ class Station:
         listeners = getattr(self.gyro_source, "_listeners", None)
         if listeners:
             listeners.pop()
+        if compass_listener is not None:
+            self.compass_feed.bearing_listeners.remove(compass_listener)
         moved = (first_enc is not None and last_enc is not None
                  and (first_enc.left_ticks != last_enc.left_ticks or first_enc.right_ticks != last_enc.right_ticks))
         if moved:
-            log.warning("gyro null calibration skipped: the robot moved")
+            log.warning("standstill calibration skipped: the robot moved")
+            return None
+        if bearings and self.compass is not None:
+            # heading 0 = the start: the circular mean of the bearings at standstill, not one noisy reading
+            s_ = sum(math.sin(math.radians(b)) for b in bearings)
+            c_ = sum(math.cos(math.radians(b)) for b in bearings)
+            self.compass.heading_offset_deg = math.degrees(math.atan2(s_, c_)) % 360.0
+            log.info("compass heading offset %.2f deg from %d readings at standstill",
+                     self.compass.heading_offset_deg, len(bearings))
+        if self.gyro_source is None:
             return None
         result = self.gyro_source.model.calibrate_null(counts)
         if result.accepted:
@@ -333,4 +352,4 @@ def build_station(cfg: BridgeConfig, clock: Any, *, modes: list[str] | None = No
     return Station(config=cfg, clock=clock, robot=robot, bridge=bridge, scheduler=scheduler, filters=filters,
                    encoders=encoders, gyro_feed=gyro_feed, compass_feed=compass_feed, compass=compass,
                    gyro_source=gyro_source, sinks=sinks, rig=rig, capture=capture, readers=readers,
-                   closers=closers)
+                   closers=closers, compass_auto_offset=cfg.compass.enabled and cfg.compass.heading_offset_deg == "auto")

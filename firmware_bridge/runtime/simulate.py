@@ -142,7 +142,7 @@ def simulate_run(spec: RunSpec, *, on_record: Callable[[dict[str, Any]], None] |
         shift_rad_s = math.radians((cal.null_v - cfg.gyro.null_v) / model.scale_v_per_deg_s) * model.sign
         truth_cal["bias_g_rad_s"] -= shift_rad_s
     counts = {"bridge": dict(station.bridge.counts), "robot": dict(station.robot.stats),
-              "ticks": station.scheduler.ticks}
+              "ticks": station.scheduler.ticks, "bumps": rig.world.bumps_applied}
     rig.close()
     metrics: dict[str, dict[str, Any]] = {}
     trajectories: dict[str, np.ndarray] = {}
