@@ -7,11 +7,22 @@ import errno
 
 import can
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from emulators.cmps03 import Cmps03Emulator
 from emulators.i2c import EmulatedSMBus
 from emulators.stream import StreamPair
-from firmware_bridge.errors import BusTimeout, DeviceNotResponding, TransportClosed, translate_bus_errno
+from firmware_bridge.devices.crs03 import ADC12_5V, Crs03Model
+from firmware_bridge.devices.gyro_sources import CanAdcGyroSource
+from firmware_bridge.errors import (
+    BusTimeout,
+    DeviceNotResponding,
+    ProtocolError,
+    TransportClosed,
+    translate_bus_errno,
+)
+from firmware_bridge.protocols.can_frames import GYRO_ADC_ID, decode_gyro_frame
 from firmware_bridge.runtime.clock import SimClock
 from firmware_bridge.transport.faults import (
     FAULT_KINDS,
@@ -260,3 +271,31 @@ def test_can_faults(can_pair):
         assert [bytes(m.data) for m in _frames(bus, clock)] == [FRAME]
     finally:
         bus.shutdown()
+
+
+# -- hostile CAN traffic into the gyro source (hypothesis) --------------------------------------------
+
+frame = st.builds(
+    lambda ident, data, remote, error, ext: can.Message(
+        arbitration_id=ident, data=b"" if remote else data, is_remote_frame=remote, is_error_frame=error,
+        is_extended_id=ext, dlc=len(data) if not remote else 8),
+    st.one_of(st.just(GYRO_ADC_ID), st.integers(0, 0x7FF)), st.binary(max_size=8), st.booleans(),
+    st.booleans(), st.booleans())
+
+
+@settings(max_examples=150, deadline=None)
+@given(st.lists(frame, max_size=30))
+def test_any_can_traffic_gives_samples_or_counted_drops(frames):
+    clock = SimClock()
+    source = CanAdcGyroSource(None, Crs03Model(ADC12_5V), clock, mode="poll")
+    delivered = 0
+    for msg in frames:
+        try:
+            decode_gyro_frame(msg)
+        except ProtocolError:
+            pass  # the clear error of the tree; anything else fails the test
+        delivered += source.handle_message(msg) is not None
+    s = source.stats
+    dropped = s.corrupt_frames + s.unknown_frames + s.duplicates + s.stale_frames
+    assert delivered + dropped == len(frames)
+    assert delivered == s.samples
