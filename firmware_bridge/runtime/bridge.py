@@ -143,7 +143,14 @@ class NavigationBridge:
         link = self.link_state()
         self._update_health(now, link)
         self.counts["ticks"] += 1
-        inc = self.encoders.take()
+        if self.health.state.get("encoders") == "stuck":
+            # frozen counters while the gyro turns: hold the pose. Nothing is taken, so the reference
+            # stays at the last packet before: once the counters move again, the motion made meanwhile
+            # is fused as one increment with the gyro integral over the same interval.
+            self.counts["encoders_stuck"] += 1
+            inc = None
+        else:
+            inc = self.encoders.take()
         compass = None
         if self.compass is not None:
             compass = self.compass.take_fresh(now, self.limits.compass_stale_after_s)
@@ -151,9 +158,6 @@ class NavigationBridge:
             self.counts["compass_stuck"] += 1
             compass = None  # a frozen compass is not fused (update B skipped)
         heading = compass.heading_rad if compass is not None else None
-        if inc is not None and self.health.state.get("encoders") == "stuck":
-            self.counts["encoders_stuck"] += 1
-            inc = None  # frozen counters while the gyro turns: hold the pose, marked by the health
         if inc is None or not inc.t1_s > inc.t0_s:
             self._tick_info(tick, now, link, inc, None, compass)
             self._emit_held(tick, link, now)

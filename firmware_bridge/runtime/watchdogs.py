@@ -18,8 +18,7 @@ Why conditioned on motion: at standstill a gyro legitimately returns the same
 quantised counts often (a 10-bit GYROpac A/D has 0.24 deg/s steps, about its
 noise), and a compass on a still robot may repeat its 0.1 deg word; only while
 the encoders report motion must their outputs change. The encoders themselves
-are judged while the gyro reports a clear rotation (``|rate| >= rotation
-threshold``): a frozen counter during a turn. Driving straight with frozen
+are judged while the gyro reports a clear rotation (``|rate| >= 0.1 rad/s``): a frozen counter during a turn. Driving straight with frozen
 encoders is not detectable this way (the gyro sees no rotation) -- the P2OS
 link watchdog and the compass/gyro updates still bound the damage.
 
@@ -61,11 +60,13 @@ class StuckLimits:
 #: samples at most), 1000 at standstill (10-25 s). Compass ("moving" = the encoders show
 #: a turn, since driving straight the heading legitimately stays put): 20 identical words
 #: (2 s of turning); never at standstill (a still robot's compass may repeat forever, and
-#: fusing it is harmless). Encoders ("moving" = the gyro shows >= 0.2 rad/s): 10 packets.
+#: fusing it is harmless). Encoders ("moving" = the gyro shows >= 0.1 rad/s, 5.7 deg/s, far
+#: above any bias): 3 packets (0.3 s), short, because every frozen increment fused before the
+#: detection misplaces the motion made meanwhile.
 DEFAULT_LIMITS: dict[str, StuckLimits] = {
     "gyro": StuckLimits(identical_n=50, still_identical_n=1000),
     "compass": StuckLimits(identical_n=20, still_identical_n=None),
-    "encoders": StuckLimits(identical_n=10, still_identical_n=None),
+    "encoders": StuckLimits(identical_n=3, still_identical_n=None),
 }
 
 
@@ -126,7 +127,7 @@ class StuckDetector:
         return "stuck" if self.stuck else "ok"
 
 
-def rotating(rate_rad_s: Callable[[], float | None], threshold_rad_s: float = 0.2) -> Callable[[], bool]:
+def rotating(rate_rad_s: Callable[[], float | None], threshold_rad_s: float = 0.1) -> Callable[[], bool]:
     """A ``moving`` predicate for the encoders' detector: the gyro reports a clear rotation."""
 
     def check() -> bool:

@@ -15,7 +15,7 @@ a campaign is exactly reproducible from its seed::
     corrupt     one bit of one byte flipped           one bit of the read flipped  one bit of the payload flipped
     delay       a chunk released delay_s later        (no meaning: ignored)        frame released delay_s later
     truncate    the tail of a chunk is cut            block read ends in 0xFF      payload (and DLC) cut short
-    split       reads return one byte per call        (no meaning: ignored)        (no meaning: ignored)
+    split       1-byte blocking reads, random cuts    (no meaning: ignored)        (no meaning: ignored)
     stall       nothing moves while the window lasts  ETIMEDOUT                    nothing received (frames wait)
     disconnect  TransportClosed, works again after    ENXIO (adapter gone)         CanOperationError
 
@@ -231,7 +231,11 @@ class FaultyStream(ByteStream):
     def _read_internal(self, size: int, timeout: float | None) -> bytes:
         self._check_disconnect()
         self._pull()
-        want = 1 if self.schedule.hit("split", "rx") else size
+        want = size
+        if self.schedule.hit("split", "rx"):
+            # a blocking read gets one byte; a non-blocking one a random cut of what is there, so
+            # frames arrive in pieces without throttling the link below its real rate
+            want = 1 if timeout != 0 or len(self._rx) <= 1 else self.schedule.rng.randrange(1, len(self._rx))
         if len(self._rx) < want and timeout != 0:
             def ready() -> bool:
                 self._pull()
