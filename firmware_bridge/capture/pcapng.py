@@ -84,6 +84,14 @@ _SHB_BODY = "<IHHq"  # magic, major, minor, section length
 _IDB_BODY = "<HHI"  # linktype, reserved, snaplen
 _EPB_BODY = "<IIIII"  # iface, ts_high, ts_low, caplen, origlen
 
+#: read-ahead of the block walker (blocks are parsed out of this buffer, not read one by one)
+_CHUNK_BYTES = 1 << 18
+_U32_LE = struct.Struct("<I")
+_U32_BE = struct.Struct(">I")
+#: per byte order: block head, u32, EPB body head, option head
+_STRUCTS = {e: (struct.Struct(e + "II"), struct.Struct(e + "I"), struct.Struct(e + "IIIII"), struct.Struct(e + "HH"))
+            for e in "<>"}
+
 
 def _pad4(n: int) -> int:
     return (4 - n % 4) % 4
@@ -195,57 +203,125 @@ class PcapngReader:
         return CaptureError(message, offset=offset, path=os.fspath(self.path))
 
     def __iter__(self) -> Iterator[Packet]:
+        for iface, t_ns, data, flags, comment, offset in self.iter_raw():
+            yield Packet(iface, t_ns, data, flags, comment, offset)
+
+    def iter_raw(self) -> Iterator[tuple[Interface, int, bytes, int | None, str | None, int]]:
+        """The packets as plain ``(interface, t_ns, data, flags, comment, offset)`` tuples.
+
+        The same packets, warnings and errors as iterating :class:`Packet` objects,
+        without building one object per packet (replay's hot loop reads this).
+        """
         with open(self.path, "rb") as f:
             size = os.fstat(f.fileno()).st_size
             yield from self._iter_file(f, size)
 
-    def _iter_file(self, f: BinaryIO, size: int) -> Iterator[Packet]:
-        offset = 0
+    def _iter_file(self, f: BinaryIO, size: int
+                   ) -> Iterator[tuple[Interface, int, bytes, int | None, str | None, int]]:
+        """Walk the blocks of ``f`` through a read-ahead buffer of ``_CHUNK_BYTES``.
+
+        Enhanced Packet Blocks, nearly every block of a capture, are parsed inline
+        (their flags/comment options included); every other block type goes
+        through :meth:`_block`. Every length is checked before it is used.
+        """
+        offset = 0  # file offset of the block being parsed
+        buf = b""
+        base = 0  # file offset of buf[0]
         endian = "<"
         seen_shb = False
+        head_s, u32_s, epb_s, opt_s = _STRUCTS["<"]
+        max_block = self.max_block_bytes
+        interfaces = self.interfaces
         while offset < size:
-            head = f.read(8)
-            if len(head) < 8:
-                self._warn(offset, f"truncated block header ({len(head)} of 8 bytes); stopped")
-                return
-            (btype_le,) = struct.unpack("<I", head[:4])
-            if btype_le == BLOCK_SHB:
-                # The byte order is known only from the SHB's magic, after the length field.
-                magic_raw = f.read(4)
-                if len(magic_raw) < 4:
-                    self._warn(offset, "truncated section header; stopped")
+            pos = offset - base
+            if len(buf) - pos < 8 or (btype := head_s.unpack_from(buf, pos))[1] > len(buf) - pos:
+                # refill: keep the unparsed tail, append the next chunk (or the whole block)
+                need = 8 if len(buf) - pos < 8 else head_s.unpack_from(buf, pos)[1]
+                left = size - base - len(buf)  # never ask for more than the file holds
+                buf = buf[pos:] + f.read(max(0, min(left, max(_CHUNK_BYTES, min(need, max_block)))))
+                base, pos = offset, 0
+                if len(buf) < 8:
+                    self._warn(offset, f"truncated block header ({len(buf)} of 8 bytes); stopped")
                     return
-                if struct.unpack("<I", magic_raw)[0] == BYTE_ORDER_MAGIC:
-                    endian = "<"
-                elif struct.unpack(">I", magic_raw)[0] == BYTE_ORDER_MAGIC:
-                    endian = ">"
-                else:
-                    raise self._error(offset + 8, f"bad byte-order magic 0x{magic_raw.hex()} in section header")
-                f.seek(offset + 8)
-                seen_shb = True
-                self.interfaces = []
-            elif not seen_shb:
-                raise self._error(0, f"not a pcapng file (first block type 0x{btype_le:08x}, "
-                                     f"expected section header 0x{BLOCK_SHB:08x})")
-            btype, total = struct.unpack(endian + "II", head)
+                btype = head_s.unpack_from(buf, 0)
+            btype_raw, total = btype
+            if btype_raw == BLOCK_SHB or not seen_shb:
+                (btype_le,) = _U32_LE.unpack_from(buf, pos)
+                if btype_le == BLOCK_SHB:
+                    # The byte order is known only from the SHB's magic, after the length field.
+                    if len(buf) - pos < 12:
+                        self._warn(offset, "truncated section header; stopped")
+                        return
+                    if _U32_LE.unpack_from(buf, pos + 8)[0] == BYTE_ORDER_MAGIC:
+                        endian = "<"
+                    elif _U32_BE.unpack_from(buf, pos + 8)[0] == BYTE_ORDER_MAGIC:
+                        endian = ">"
+                    else:
+                        raise self._error(offset + 8, f"bad byte-order magic 0x{buf[pos + 8:pos + 12].hex()} "
+                                                      "in section header")
+                    head_s, u32_s, epb_s, opt_s = _STRUCTS[endian]
+                    seen_shb = True
+                    self.interfaces = interfaces = []
+                    btype_raw, total = head_s.unpack_from(buf, pos)
+                elif not seen_shb:
+                    raise self._error(0, f"not a pcapng file (first block type 0x{btype_le:08x}, "
+                                         f"expected section header 0x{BLOCK_SHB:08x})")
             if total < 12 or total % 4:
-                raise self._error(offset, f"bad block length {total} (block type 0x{btype:08x})")
-            if total > self.max_block_bytes:
-                raise self._error(offset, f"block length {total} exceeds the {self.max_block_bytes}-byte cap")
+                raise self._error(offset, f"bad block length {total} (block type 0x{btype_raw:08x})")
+            if total > max_block:
+                raise self._error(offset, f"block length {total} exceeds the {max_block}-byte cap")
             if offset + total > size:
                 self._warn(offset, f"last block truncated ({size - offset} of {total} bytes); stopped")
                 return
-            rest = f.read(total - 8)
-            if len(rest) < total - 8:  # file shrank under us
+            if len(buf) - pos < total:  # file shrank under us
                 self._warn(offset, "block truncated while reading; stopped")
                 return
-            (trailer,) = struct.unpack(endian + "I", rest[-4:])
+            end = pos + total - 4  # the body is buf[pos + 8:end]
+            (trailer,) = u32_s.unpack_from(buf, end)
             if trailer != total:
                 raise self._error(offset, f"trailing block length {trailer} != leading {total}")
-            body = rest[:-4]
-            pkt = self._block(btype, body, endian, offset)
-            if pkt is not None:
-                yield pkt
+            if btype_raw == BLOCK_EPB and total >= 32:
+                # EPB body: iface, ts_high, ts_low, caplen, origlen, data, options
+                iface_id, ts_hi, ts_lo, caplen, _orig = epb_s.unpack_from(buf, pos + 8)
+                data_at = pos + 28
+                if caplen > end - data_at:
+                    raise self._error(offset, f"captured length {caplen} exceeds the block body")
+                if iface_id >= len(interfaces):
+                    self._warn(offset, f"packet names interface {iface_id}, which is not described; skipped")
+                    self.skipped_blocks += 1
+                    offset += total
+                    continue
+                iface = interfaces[iface_id]
+                data = buf[data_at:data_at + caplen]
+                flags = comment = None
+                opt = data_at + caplen + (-caplen & 3)
+                seen_flags = seen_comment = False
+                while opt + 4 <= end:
+                    code, length = opt_s.unpack_from(buf, opt)
+                    opt += 4
+                    if code == OPT_END:
+                        break
+                    if opt + length > end:
+                        self._warn(offset, f"option {code} runs past the block end; options ignored")
+                        break
+                    if code == OPT_EPB_FLAGS and not seen_flags:
+                        seen_flags = True
+                        if length == 4:
+                            (flags,) = u32_s.unpack_from(buf, opt)
+                    elif code == OPT_COMMENT and not seen_comment:
+                        seen_comment = True
+                        comment = buf[opt:opt + length].decode("utf-8", "replace")
+                    opt += length + (-length & 3)
+                ts = (ts_hi << 32) | ts_lo
+                units = iface.units_per_s
+                yield (iface, ts if units == 1_000_000_000 else ts * 1_000_000_000 // units,
+                       data, flags, comment, offset)
+            else:
+                body = buf[pos + 8:end]
+                pkt = self._block(btype_raw, body, endian, offset)
+                interfaces = self.interfaces
+                if pkt is not None:
+                    yield (pkt.interface, pkt.t_ns, pkt.data, pkt.flags, pkt.comment, pkt.offset)
             offset += total
 
     def _parse_options(self, body: bytes, start: int, endian: str, offset: int) -> dict[int, bytes]:

@@ -58,6 +58,8 @@ _EVENT_ERRNO = {lt.I2C_EVENT_NACK: errno.EREMOTEIO, lt.I2C_EVENT_TIMEOUT: errno.
                 lt.I2C_EVENT_BUS_ERROR: errno.EIO}
 _MAX_STAGED = 100_000
 _RESET = object()
+#: a record handler: (data, epb flags, comment) of one packet
+_Handler = Callable[[bytes, "int | None", "str | None"], None]
 
 
 @dataclass
@@ -418,10 +420,10 @@ class CaptureReplay:
             self.on_record(rec)
 
     # Handlers take raw pcapng packets (no per-record decode objects: replay must be fast).
-    def _on_serial(self, pkt: Any) -> None:
-        if pkt.flags is None or pkt.flags & 3 != EPB_INBOUND:
+    # Each takes (data, flags, comment) of one packet, as PcapngReader.iter_raw gives them.
+    def _on_serial(self, data: bytes, flags: int | None, comment: str | None) -> None:
+        if flags is None or flags & 3 != EPB_INBOUND:
             return
-        data = pkt.data
         if len(data) < lt.RTAC_HEADER_LEN:
             raise DecodeError(f"RTAC serial record of {len(data)} bytes is shorter than its header")
         self.stream.feed(data[lt.RTAC_HEADER_LEN:])
@@ -432,13 +434,12 @@ class CaptureReplay:
                 self._enc_q.append(_RESET)
             self._last_state = state
 
-    def _on_i2c(self, pkt: Any) -> None:
-        raw = pkt.data
+    def _on_i2c(self, raw: bytes, flags: int | None, comment: str | None) -> None:
         if len(raw) < 5:
             raise DecodeError(f"I2C record of {len(raw)} bytes is shorter than its 5-byte header")
         pending = self._pending_reg
         if raw[0] & lt.I2C_EVENT_RECORD:
-            m = _ADDR_RE.search(pkt.comment or "")
+            m = _ADDR_RE.search(comment or "")
             if m is None:
                 self.result.stats["i2c_events_unattributed"] += 1
                 return
@@ -472,21 +473,21 @@ class CaptureReplay:
         else:
             self.result.stats["i2c_other_device"] += 1
 
-    def _on_can(self, pkt: Any) -> None:
-        if pkt.flags is not None and pkt.flags & 3 == EPB_OUTBOUND:
+    def _on_can(self, data: bytes, flags: int | None, comment: str | None) -> None:
+        if flags is not None and flags & 3 == EPB_OUTBOUND:
             return
         if self.cfg.gyro.source != "can-adc" or self.gyro_source is None:
             return
         import can
 
-        f = lt.decode_can(pkt.data)
+        f = lt.decode_can(data)
         msg = can.Message(arbitration_id=f.arbitration_id, data=f.data, is_extended_id=f.is_extended,
                           is_remote_frame=f.is_remote, is_error_frame=f.is_error, is_fd=f.is_fd,
                           dlc=f.dlc if f.is_remote and f.dlc is not None else len(f.data), check=False)
         self.gyro_source.handle_message(msg)
 
-    def _on_pdu(self, pkt: Any) -> None:
-        payload = decode_payload(lt.LINKTYPE_WIRESHARK_UPPER_PDU, pkt.data)
+    def _on_pdu(self, data: bytes, flags: int | None, comment: str | None) -> None:
+        payload = decode_payload(lt.LINKTYPE_WIRESHARK_UPPER_PDU, data)
         if isinstance(payload, dict):
             self._on_event(payload)
 
@@ -530,52 +531,60 @@ class CaptureReplay:
     def run(self) -> ReplayResult:
         res = self.result
         self._pending_reg: dict[int, int] = {}
-        handlers: dict[tuple[int, int], Callable[[Any], None] | None] = {}
+        handlers: dict[tuple[int, int], _Handler | None] = {}
         first_ns = last_ns = None
         wall0 = time.perf_counter()
         n = 0
         clock = self.clock
+        heap = clock._heap
+        progress, realtime = self.progress, self.realtime
         files = capture_files(self.path)
         try:
             for path in files:
                 reader = PcapngReader(path)
                 handlers.clear()  # interface ids are per file (each rotated file has its own IDBs)
+                last_iface: Any = None
+                handler: _Handler | None = None
                 try:
-                    for pkt in reader:
+                    for iface, t, data, flags, comment, offset in reader.iter_raw():
                         n += 1
-                        if self.progress is not None and n % 4096 == 0:
-                            self.progress(n)
-                        iface = pkt.interface
-                        key = (iface.index, iface.linktype)
-                        handler = handlers.get(key, ...)
-                        if handler is ...:
-                            handler = handlers[key] = self._handler_for(iface, str(path))
+                        if progress is not None and n % 4096 == 0:
+                            progress(n)
+                        if iface is not last_iface:  # consecutive records mostly share an interface
+                            key = (iface.index, iface.linktype)
+                            handler = handlers.get(key, ...)  # type: ignore[arg-type]
+                            if handler is ...:
+                                handler = handlers[key] = self._handler_for(iface, str(path))
+                            last_iface = iface
                         if handler is None:
                             res.stats["ignored_records"] += 1
                             continue
-                        t = pkt.t_ns
-                        if self._offset_ns is None:
-                            self._offset_ns = -t
                         if first_ns is None:
                             first_ns = t
+                            if self._offset_ns is None:
+                                self._offset_ns = -t
                         last_ns = t
-                        if self.realtime:
+                        if realtime:
                             ahead = (t - first_ns) / 1e9 - (time.perf_counter() - wall0)
                             if ahead > 0:
                                 time.sleep(ahead)
                         t += self._offset_ns
                         if t > clock._now_ns:
-                            clock.set_ns(t)
+                            if heap:
+                                clock.set_ns(t)
+                            else:  # nothing scheduled on the replay clock: set_ns without its event loop
+                                clock.pinned_s = None
+                                clock._now_ns = t
                         try:
-                            handler(pkt)
+                            handler(data, flags, comment)
                         except DecodeError as exc:
                             res.stats["undecodable_records"] += 1
                             if res.stats["undecodable_records"] <= 5:
-                                res.warnings.append(f"{path} at offset {pkt.offset}: {iface.name}: {exc}")
+                                res.warnings.append(f"{path} at offset {offset}: {iface.name}: {exc}")
                         except (BridgeError, ValueError, TypeError, KeyError, IndexError, OverflowError) as exc:
                             res.stats["bad_records"] += 1
                             if res.stats["bad_records"] <= 5:
-                                res.warnings.append(f"{path} at offset {pkt.offset}: record not replayed: {exc!r}")
+                                res.warnings.append(f"{path} at offset {offset}: record not replayed: {exc!r}")
                 finally:
                     res.warnings.extend(reader.warnings)
         except CaptureError as exc:
@@ -597,7 +606,7 @@ class CaptureReplay:
             res.warnings.append(f"{self.path}: no recorded ticks (the run ended or was killed before they started)")
         return res
 
-    def _handler_for(self, iface: Any, path: str) -> Callable[[Any], None] | None:
+    def _handler_for(self, iface: Any, path: str) -> _Handler | None:
         kind = iface.linktype
         if kind == lt.LINKTYPE_RTAC_SERIAL:
             return self._on_serial
