@@ -19,6 +19,23 @@
   reads 0 in continuous mode (**assumption**: a conversion is always in
   progress). Without a clock every Conversion read triggers a fresh conversion.
 * The input is sampled at the end of each conversion.
+* Lazy continuous conversions (``lazy=None``: whenever every input is a signal
+  that says when it changes, i.e. a bound ``voltage`` of an object with
+  ``voltage_at(t_s)`` and ``add_change_listener(fn)``, such as the CRS03
+  emulator). Instead of one clock event per conversion, the conversions due
+  are completed when the registers are next touched or just before the input
+  changes, each with the input at its own end instant (``voltage_at``)::
+
+      conversion k ends at  t_k = call_at rounding of t_(k-1) + 1/DR   (same ns as the events)
+      completed when        t_k <  now, or
+                            t_k == now and the code running now was scheduled
+                                   after t_(k-1) (or runs outside any clock callback)
+
+  The second rule is the event order a SimClock gives ties (scheduling order):
+  a gyro step or a register read whose timer was scheduled before conversion
+  k was started fires before it (at the same instant: by the sequence number
+  the conversion reserved when it started; unknown when it started inside a
+  later catch-up, then the other code goes first: a triple tie, not met in the rig). ``lazy=False`` keeps the event per conversion.
 * General call ``0x06`` (write to address 0x00) resets the registers and powers down.
 """
 
@@ -38,7 +55,7 @@ InputSource = float | Callable[[], float]
 
 class Ads1115Emulator(I2cDevice):
     def __init__(self, inputs: dict[int, InputSource] | None = None, *, clock: Any = None,
-                 vdd_v: float = 5.0) -> None:
+                 vdd_v: float = 5.0, lazy: bool | None = None) -> None:
         super().__init__()
         self.inputs: dict[int, InputSource] = dict(inputs or {})
         for channel in self.inputs:
@@ -47,15 +64,48 @@ class Ads1115Emulator(I2cDevice):
         self.clock = clock
         self.vdd_v = vdd_v
         self._lock = threading.RLock()
-        self.conversions = 0
+        self._conversions = 0
         self._timer: Any = None
         self._config_cache: tuple[int, ads.Config] | None = None
         self._inflight_cfg: ads.Config | None = None  # continuous conversion in progress
+        # lazy continuous mode: the conversion in flight started at _started_ns, ends at _due_ns
+        self._due_ns: int | None = None
+        self._started_ns = 0
+        self._started_seq: int | None = None
+        self._lazy_at: dict[int, Callable[[float], float]] = {}
+        capable = clock is not None and bool(self.inputs) and all(
+            self._signal_owner(src) is not None for src in self.inputs.values())
+        if lazy and not capable:
+            raise ValueError("lazy conversions need a clock and inputs that announce their changes "
+                             "(a bound voltage() of an object with voltage_at and add_change_listener)")
+        self.lazy = capable if lazy is None else bool(lazy)
+        if self.lazy:
+            for channel, src in self.inputs.items():
+                owner = self._signal_owner(src)
+                self._lazy_at[channel] = owner.voltage_at
+                owner.add_change_listener(self._catch_up)
         self._reset()
+
+    @staticmethod
+    def _signal_owner(src: InputSource) -> Any:
+        owner = getattr(src, "__self__", None)
+        if (getattr(src, "__name__", "") == "voltage" and callable(getattr(owner, "voltage_at", None))
+                and callable(getattr(owner, "add_change_listener", None))):
+            return owner
+        return None
+
+    @property
+    def conversions(self) -> int:
+        """Conversions completed so far."""
+        with self._lock:
+            self._catch_up()
+            return self._conversions
 
     # -- state -----------------------------------------------------------------------
     def _reset(self) -> None:
         with self._lock:
+            self._catch_up()
+            self._due_ns = None
             if self._timer is not None:
                 self._timer.cancel()
             self._timer = None
@@ -78,6 +128,8 @@ class Ads1115Emulator(I2cDevice):
 
     def close(self) -> None:
         with self._lock:
+            self._catch_up()
+            self._due_ns = None
             if self._timer is not None:
                 self._timer.cancel()
                 self._timer = None
@@ -93,7 +145,65 @@ class Ads1115Emulator(I2cDevice):
         pos, neg = ads.MUX_INPUTS[cfg.mux]
         volts = self.input_v(pos) - (0.0 if neg is None else self.input_v(neg))
         self._regs[ads.PTR_CONVERSION] = ads.volts_to_code(volts, ads.PGA_FS_V[cfg.pga]) & 0xFFFF
-        self.conversions += 1
+        self._conversions += 1
+
+    def _input_at(self, channel: int | None, t_s: float) -> float:
+        if channel is None:
+            return 0.0
+        at = self._lazy_at.get(channel)
+        value = float(at(t_s)) if at is not None else float(self.inputs.get(channel, 0.0))  # type: ignore[arg-type]
+        return min(max(value, 0.0), self.vdd_v)
+
+    def _catch_up(self) -> None:
+        """Lazy mode: complete every conversion that has ended by now (see the module docstring)."""
+        due = self._due_ns
+        if due is None:
+            return
+        clock = self.clock
+        now_ns = clock.now_ns()
+        if due > now_ns:
+            return
+        with self._lock:
+            firing = getattr(clock, "firing_order", None)
+            while (due := self._due_ns) is not None and due <= now_ns:
+                if due == now_ns and firing is not None and (order := firing()) is not None:
+                    # the code running now is an event; it runs first if it was scheduled first
+                    if order[0] < self._started_ns or (order[0] == self._started_ns and (
+                            self._started_seq is None or order[1] < self._started_seq)):
+                        return
+                cfg = self._inflight_cfg
+                self._due_ns = None
+                if cfg is None:
+                    return
+                t_s = due / 1e9
+                pos, neg = ads.MUX_INPUTS[cfg.mux]
+                volts = self._input_at(pos, t_s) - (0.0 if neg is None else self._input_at(neg, t_s))
+                self._regs[ads.PTR_CONVERSION] = ads.volts_to_code(volts, ads.PGA_FS_V[cfg.pga]) & 0xFFFF
+                self._conversions += 1
+                if self.config.mode == 0:
+                    self._start_lazy(due, chained=True)
+
+    def _start_lazy(self, now_ns: int, *, chained: bool = False) -> None:
+        """The next continuous conversion starts at ``now_ns``; it ends where call_at would put it.
+
+        Its place among events due at the same instant (``_started_seq``): started
+        by a register write now, the seq its event would get now; chained from a
+        conversion that ended at this instant, before the callback running now
+        (the event of the ended one fired first) and after an outside caller's
+        earlier events; started in the past, unknown (None).
+        """
+        cfg = self._inflight_cfg = self.config
+        self._started_ns = now_ns
+        clock = self.clock
+        reserve = getattr(clock, "reserve_seq", None)
+        order = getattr(clock, "firing_order", lambda: None)()
+        if reserve is None or now_ns != clock.now_ns():
+            self._started_seq = None
+        elif chained and order is not None:
+            self._started_seq = order[1]
+        else:
+            self._started_seq = reserve()
+        self._due_ns = max(int(round((now_ns / 1e9 + 1.0 / ads.DATA_RATES_SPS[cfg.dr]) * 1e9)), now_ns)
 
     # -- timing ------------------------------------------------------------------------
     def _start_single_shot(self, cfg: ads.Config) -> None:
@@ -113,6 +223,10 @@ class Ads1115Emulator(I2cDevice):
     def _schedule_continuous(self) -> None:
         if self.clock is None or self._timer is not None:
             return
+        if self.lazy:
+            if self._due_ns is None:
+                self._start_lazy(self.clock.now_ns())
+            return
         cfg = self._inflight_cfg = self.config  # settings captured at the start of this conversion
         # one clock event per conversion: this is the hot path of a simulation (250-860 SPS)
         self._timer = self.clock.call_at(self.clock.now() + 1.0 / ads.DATA_RATES_SPS[cfg.dr],
@@ -130,6 +244,8 @@ class Ads1115Emulator(I2cDevice):
 
     # -- registers ----------------------------------------------------------------------
     def _read_register(self, pointer: int) -> int:
+        if self._due_ns is not None:
+            self._catch_up()
         if pointer == ads.PTR_CONFIG:
             cfg = self._regs[ads.PTR_CONFIG] & 0x7FFF
             idle = not self._busy and not self.config.continuous
@@ -139,6 +255,8 @@ class Ads1115Emulator(I2cDevice):
         return self._regs[pointer]
 
     def _write_register(self, pointer: int, value: int) -> None:
+        if self._due_ns is not None:
+            self._catch_up()
         if pointer == ads.PTR_CONVERSION:
             return  # read-only
         if pointer != ads.PTR_CONFIG:
@@ -153,6 +271,7 @@ class Ads1115Emulator(I2cDevice):
             if self._timer is not None:  # leaving continuous mode: drop the pending conversion
                 self._timer.cancel()
                 self._timer = None
+            self._due_ns = None
             self._start_single_shot(cfg)
 
     # -- I2C hooks -------------------------------------------------------------------------

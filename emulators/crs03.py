@@ -83,8 +83,11 @@ class Crs03Emulator:
         self._normals: list[float] = []
         self._normal_i = 0
         self.drift_rad_s = 0.0
-        self.saturated = False
-        self.missing = False
+        #: called just before the output's state changes (a step, a fault switch): lets a
+        #: reader that samples lazily (the ADS1115 emulator) take its samples due before it
+        self._change_listeners: list[Callable[[], None]] = []
+        self._saturated = False
+        self._missing = False
         self._stuck_v: float | None = None
         self._t_last = clock.now()
         self._x_deg_s = self._input_deg_s(noise=True)  # filter input held over the step
@@ -98,7 +101,41 @@ class Crs03Emulator:
 
     @stuck.setter
     def stuck(self, value: bool) -> None:
+        self._changing()
         self._stuck_v = self._live_voltage() if value else None
+
+    @property
+    def saturated(self) -> bool:
+        """Fault: the output is pinned at the +range rail."""
+        return self._saturated
+
+    @saturated.setter
+    def saturated(self, value: bool) -> None:
+        self._changing()
+        self._saturated = bool(value)
+
+    @property
+    def missing(self) -> bool:
+        """Fault: the output is disconnected and reads 0 V."""
+        return self._missing
+
+    @missing.setter
+    def missing(self, value: bool) -> None:
+        self._changing()
+        self._missing = bool(value)
+
+    # -- lazy readers ------------------------------------------------------------
+    def add_change_listener(self, fn: Callable[[], None]) -> None:
+        """Call ``fn()`` just before the output's state changes (each step, each fault switch).
+
+        Between two such calls :meth:`voltage_at` is exact for any instant since
+        the last one, which is what a lazily sampling reader needs.
+        """
+        self._change_listeners.append(fn)
+
+    def _changing(self) -> None:
+        for fn in self._change_listeners:
+            fn()
 
     # -- signal ---------------------------------------------------------------
     def _standard_normal(self) -> float:
@@ -121,6 +158,8 @@ class Crs03Emulator:
         dt = now - self._t_last
         if dt <= 0:
             return
+        if self._change_listeners:
+            self._changing()
         a = self._a if abs(dt - self.period_s) < 1e-12 else math.exp(-dt / self.tau_s)
         self._y_deg_s = a * self._y_deg_s + (1.0 - a) * self._x_deg_s
         if self.bias_drift_rad_s_per_s > 0:
@@ -138,17 +177,29 @@ class Crs03Emulator:
 
     def voltage(self) -> float:
         """Output voltage at ``clock.now()`` (ratiometric, clamped at +/-range and the rails)."""
-        if self.missing:
+        if self._missing:
             return 0.0
         if self._stuck_v is not None:
             return self._stuck_v
         return self._live_voltage()
 
-    def _live_voltage(self) -> float:
-        if self.saturated:
+    def voltage_at(self, t_s: float) -> float:
+        """What :meth:`voltage` returned, or will return, at ``t_s``.
+
+        Exact for ``t_s`` from the last state change (step or fault switch, see
+        :meth:`add_change_listener`) up to the next one; the input is held.
+        """
+        if self._missing:
+            return 0.0
+        if self._stuck_v is not None:
+            return self._stuck_v
+        return self._live_voltage(t_s)
+
+    def _live_voltage(self, now_s: float | None = None) -> float:
+        if self._saturated:
             rate = self.range_deg_s
         else:  # rate_deg_s() inlined: every ADC conversion and CAN frame comes through here
-            dt = self._clock.now() - self._t_last
+            dt = (self._clock.now() if now_s is None else now_s) - self._t_last
             if dt <= 0:
                 rate = self._y_deg_s
             else:

@@ -40,6 +40,8 @@ class _Timer:
     fn: Callable[[], None] = field(compare=False)
     period_ns: int = field(compare=False, default=0)
     cancelled: bool = field(compare=False, default=False)
+    #: when it was (re)scheduled: ties at one instant fire in scheduling order (SimClock)
+    pushed_ns: int = field(compare=False, default=0)
 
 
 class TimerHandle:
@@ -115,6 +117,7 @@ class SimClock:
         self._heap: list[tuple[int, int, _Timer]] = []
         self._seq = itertools.count()
         self._running_callback = False
+        self._firing: tuple[int, int] | None = None  # (scheduled ns, seq) of the callback running now
 
     # -- time ---------------------------------------------------------------
     def now(self) -> float:
@@ -123,11 +126,28 @@ class SimClock:
     def now_ns(self) -> int:
         return self._now_ns
 
+    def firing_scheduled_ns(self) -> int | None:
+        """When the callback running now was scheduled (ns), or None outside a callback.
+
+        Lazily computed device state uses it to order itself like an event at
+        the same instant would have been: events due at one instant fire in
+        scheduling order, so an event scheduled earlier goes first.
+        """
+        return None if self._firing is None else self._firing[0]
+
+    def firing_order(self) -> tuple[int, int] | None:
+        """``(scheduled ns, seq)`` of the callback running now (ties fire by seq), or None."""
+        return self._firing
+
+    def reserve_seq(self) -> int:
+        """A scheduling sequence number, as if an event were scheduled now (for lazily computed events)."""
+        return next(self._seq)
+
     # -- scheduling ---------------------------------------------------------
     def call_at(self, t_s: float, fn: Callable[[], None]) -> TimerHandle:
         due_ns = max(int(round(t_s * 1e9)), self._now_ns)
         seq = next(self._seq)
-        timer = _Timer(due_ns, seq, fn)
+        timer = _Timer(due_ns, seq, fn, pushed_ns=self._now_ns)
         heapq.heappush(self._heap, (due_ns, seq, timer))
         return TimerHandle(timer)
 
@@ -137,7 +157,7 @@ class SimClock:
         period_ns = _s_to_ns(period_s)
         first_ns = self._now_ns + period_ns if first_s is None else max(_s_to_ns(first_s), self._now_ns)
         seq = next(self._seq)
-        timer = _Timer(first_ns, seq, fn, period_ns)
+        timer = _Timer(first_ns, seq, fn, period_ns, pushed_ns=self._now_ns)
         heapq.heappush(self._heap, (first_ns, seq, timer))
         return TimerHandle(timer)
 
@@ -152,7 +172,7 @@ class SimClock:
         """Fire the earliest event due at or before ``limit_ns``. Returns False if none."""
         heap = self._heap
         while heap:
-            due_ns, _, timer = heap[0]
+            due_ns, seq_now, timer = heap[0]
             if timer.cancelled:
                 heapq.heappop(heap)
                 continue
@@ -161,14 +181,20 @@ class SimClock:
             if due_ns > self._now_ns:
                 self._now_ns = due_ns
             period_ns = timer.period_ns
+            pushed_ns = timer.pushed_ns
             if period_ns:
                 # Absolute schedule: the next call is one period after this one was due.
+                timer.pushed_ns = self._now_ns
                 due_ns += period_ns
                 timer.due_ns = due_ns
                 heapq.heapreplace(heap, (due_ns, next(self._seq), timer))
             else:
                 heapq.heappop(heap)
-            timer.fn()
+            outer, self._firing = self._firing, (pushed_ns, seq_now)
+            try:
+                timer.fn()
+            finally:
+                self._firing = outer
             return True
         return False
 
@@ -183,7 +209,7 @@ class SimClock:
         heappop = heapq.heappop
         heapreplace = heapq.heapreplace
         while heap:
-            due_ns, _, timer = heap[0]
+            due_ns, seq_now, timer = heap[0]
             if timer.cancelled:
                 heappop(heap)
                 continue
@@ -192,13 +218,19 @@ class SimClock:
             if due_ns > self._now_ns:
                 self._now_ns = due_ns
             period_ns = timer.period_ns
+            pushed_ns = timer.pushed_ns
             if period_ns:
+                timer.pushed_ns = self._now_ns
                 due_ns += period_ns
                 timer.due_ns = due_ns
                 heapreplace(heap, (due_ns, next(seq), timer))
             else:
                 heappop(heap)
-            timer.fn()
+            outer, self._firing = self._firing, (pushed_ns, seq_now)
+            try:
+                timer.fn()
+            finally:
+                self._firing = outer
         self._now_ns = target
 
     def advance(self, seconds: float) -> None:
