@@ -1,20 +1,46 @@
 """N independent IKFs stepped together, vectorised over N with numpy.
 
 The same model and decisions as :class:`ikf.IndirectKalmanFilter` (tests check
-equality to 1e-12), for Monte Carlo runs and parameter sweeps. Layout: the
-covariances are one array ``P[i, j, n]`` (9, 9, N), so that every entry is a
-contiguous N-vector and each term of the sparse algebra is one vector op.
+equality to 1e-12), for Monte Carlo runs and parameter sweeps.
 
-Prediction exploits ``F = I + E`` with E only in rows R = (0, 1, 2, 6)::
+Layout. P is symmetric, so only its upper triangle is stored, packed row by
+row into one array ``_pk[k, n]`` (45, N), every entry a contiguous N-vector
+(each term of the sparse algebra is one vector op over all filters). The rows
+are in the order ``_PERM`` = (0, 1, 2, 6 | 3, 4, 5, 7, 8): the states R = (0, 1,
+2, 6) that the prediction changes first, so that every entry it rewrites is
+in the first 30 rows::
 
-    A_r = P_r + sum_c E_rc P_c                 rows r in R of F P (other rows are P's)
-    (F P F^T)_rj = A_rj + sum_d E_jd A_rd      j in R;   = A_rj for j not in R
-    rows/cols outside R are unchanged; the R x R block is symmetrised.
+    position p:  0  1  2  3  4  5  6  7  8         (state _PERM[p])
+    k:   p = 0: (0,0) (0,1) ... (0,8)      k =  0 ..  8  \\
+         p = 1:       (1,1) ... (1,8)      k =  9 .. 16   | entries with a state in R:
+         p = 2:             ...            k = 17 .. 23   | rewritten by the prediction
+         p = 3:             ...            k = 24 .. 29  /
+         p = 4 .. 8: the parameter block   k = 30 .. 44     (only + q dt on its diagonal)
+    _PIDX[i, j] = _PIDX[j, i] = k for states i, j;   P (the (9, 9, N) view) = _pk[_PIDX]
 
-Scalar updates use ``u = P h^T``, ``s = h u + R``; with the optimal gain the
-Joseph form equals ``P - u u^T / s``, written as the exactly symmetric
-rank-1 downdate ``P - c c^T``, ``c = u / sqrt(s)``. Runs whose update is
-skipped or rejected get a zero update (``mask = 0``).
+One step, with ``F = I + E`` and E only in rows R::
+
+    p    = _pk[_PIDX]                          (9, 9, N), the previous P, state order
+    A_r  = P_r + sum_c E_rc P_c                rows r in R of F P (other rows are P's)
+    (F P F^T)_rj = A_rj + sum_d E_jd A_rd      j in R (+ G V G^T, symmetrised);  = A_rj for j not in R
+    update A:  u1 = P' h1^T + C,  s1 = h1 u1 + R1          (P' rows 3, 4, 5, 7, 8 from _pk)
+    update B:  u2 = P1 e2 = P'[2] - c1 c1[2],  s2 = u2[2] + R2
+    _pk -= c1 c1^T + c2 c2^T                   one rank-2 pass over the 45 entries, c = u / sqrt(s)
+
+With the optimal gain the Joseph form equals ``P - u u^T / s`` (fast.py), and
+two sequential scalar updates are ``P - c1 c1^T - c2 c2^T`` with ``u2`` taken
+from the once-updated P; so the (45, N) array is rewritten once per step.
+Runs whose update is skipped or rejected get a zero update (``mask = 0``).
+
+For the common step (every gyro increment present, heading from odometry) the
+rows of F P use F's factored form (model.py)::
+
+    V = (sR P3 - sL P4)/B + (sR - sL)/B^2 P5     the heading increment's error row
+    U = (sR P3 + sL P4)/2                        the distance increment's error row
+    M = P2 + V/2                                 the midpoint heading's error row
+    A0 = P0 + c U - dS s M,   A1 = P1 + s U + dS c M,   A2 = P2 + V,   A6 = P6 + dpsi P7 + dt P8
+
+and the block ``A E^T`` the same expressions on the columns of A.
 
 Outcome codes (``UPDATE_CODES``): 0 off, 1 skipped, 2 applied, 3 rejected, 4 reset.
 """
@@ -35,8 +61,31 @@ COMPASS_STATES = ("ok", "rejecting", "failed")
 _OFF, _SKIPPED, _APPLIED, _REJECTED, _RESET = range(5)
 _ROWS = (0, 1, 2, 6)
 _PARAM_ROWS = (3, 4, 5, 7, 8)
-_IDX_R = np.array(_ROWS)
 _FEEDBACK_SIGN = np.array([1.0, 1.0, 1.0, -1.0, -1.0, -1.0, 1.0, -1.0, -1.0])[:, None]
+
+# ---- packed storage (see module docstring) ----
+_PERM = _ROWS + _PARAM_ROWS
+_PU, _QU = np.triu_indices(9)  # positions p <= q
+_N_PACKED = _PU.size
+_PIDX = np.empty((9, 9), dtype=np.intp)
+for _k, (_p, _q) in enumerate(zip(_PU, _QU)):
+    _PIDX[_PERM[_p], _PERM[_q]] = _PIDX[_PERM[_q], _PERM[_p]] = _k
+_SYM81 = _PIDX.ravel()
+_ROW_START = tuple(int(_PIDX[_PERM[p], _PERM[p]]) for p in range(9)) + (_N_PACKED,)
+_N_R_ENTRIES = _ROW_START[len(_ROWS)]  # 30: entries (i, j) with i or j in R
+#: the work array W (52, N) holds rs = rows R of F P (36 rows, state order r*9 + j) and then the
+#: symmetric R x R block of P' (16 rows, 36 + a*4 + b for R[a], R[b]); packed entries 0..29 of P'
+#: gather from it: R x R entries from the block, R x parameter entries from rs
+_SRC_R = np.array([36 + 4 * _PU[k] + _QU[k] if _QU[k] < 4 else _PU[k] * 9 + _PERM[_QU[k]]
+                   for k in range(_N_R_ENTRIES)], dtype=np.intp)
+#: row 2 of P' (state order) from W
+_SRC_ROW2 = np.array([36 + 4 * 2 + _ROWS.index(j) if j in _ROWS else 2 * 9 + j for j in range(9)], dtype=np.intp)
+_PARAM_DIAG = np.array([_PIDX[r, r] for r in _PARAM_ROWS], dtype=np.intp)
+#: P' rows 3, 4, 5, 7, 8 (all columns, state order) as one gather from the packed array
+_PARAM_ROWS_SYM = _PIDX[list(_PARAM_ROWS)].ravel()
+_K22 = int(_PIDX[2, 2])
+_ROW2 = _PIDX[2].copy()
+_PERM_IDX = np.array(_PERM, dtype=np.intp)
 
 
 def _wrap(a: np.ndarray) -> np.ndarray:
@@ -61,35 +110,181 @@ class BatchedIKF:
         (self.x_m, self.y_m, self.theta_rad, self.eps_r, self.eps_l, self.b_m, self.theta_gyro_rad, self.eps_g,
          self.bias_g_rad_s) = self._nav
         p0 = initial_covariance(config.noise, calibration)
-        self.P = np.repeat(p0[:, :, None], n, axis=2)
-        self._outer = np.empty_like(self.P)
-        self._rs = np.empty((4, 9, n))
+        self._pk = np.repeat(p0[_PERM_IDX[_PU], _PERM_IDX[_QU]][:, None], n, axis=1)
+        # preallocated work arrays (fresh large arrays every step would cost page faults)
+        self._full = np.empty((81, n))
+        self._w = np.empty((52, n))
+        self._rs = self._w[:36].reshape(4, 9, n)
+        self._block = self._w[36:].reshape(4, 4, n)
+        self._sym = np.empty((4, 4, n))
+        self._param_rows = np.empty((45, n))
+        self._h = np.empty((5, n))
+        self._s9 = np.empty((3, 9, n))
+        self._s4 = np.empty((3, 4, n))
+        self._g = np.empty((2, 3, n))
+        self._gv = np.empty((2, 3, n))
+        self._q3 = np.empty((2, 3, 3, n))
         self.compass_state = np.zeros(n, dtype=np.int8)
         self._reject_since = np.full(n, math.nan)
         self._consistent_n = np.zeros(n, dtype=np.int64)
         self._last_innovation = np.full(n, math.nan)
         self.t_s = 0.0
         self._q_param = np.array(config.noise.parameter_rw_var_per_s())
+        self._qdt_dt_s = math.nan
+        self._qdt = np.zeros((5, 1))
+        noise = config.noise
+        self._arw_var = noise.gyro_arw_rad_per_rtsec ** 2
+        self._k_e = noise.encoder_var_m2_per_m
+        self._no = np.zeros(n, dtype=bool)
+
+    # -- covariance access -------------------------------------------------------------------------
+    @property
+    def P(self) -> np.ndarray:
+        """All covariances as a (9, 9, N) array ``P[i, j, n]`` (a fresh copy: writing to it changes nothing)."""
+        return self._pk[_PIDX]
+
+    def covariance(self, k: int) -> np.ndarray:
+        """The 9x9 covariance of filter ``k``."""
+        return self._pk[_PIDX, k]
 
     # -- helpers -----------------------------------------------------------------------------------
     def _feedback(self, dx: np.ndarray) -> None:
         """Pose/heading errors are subtracted, parameter residuals added (state.py)."""
-        self._nav -= _FEEDBACK_SIGN * dx
+        dx *= _FEEDBACK_SIGN
+        self._nav -= dx
 
-    def _update(self, u: np.ndarray, s: np.ndarray, y: np.ndarray, mask: np.ndarray) -> None:
-        """P -= c c^T with c = u / sqrt(s) where mask; error estimate K y fed back."""
-        if mask.all():
-            w = 1.0
-            c = u / np.sqrt(s)
+    @staticmethod
+    def _gain(u: np.ndarray, s: np.ndarray, y: np.ndarray, mask: np.ndarray | None
+              ) -> tuple[np.ndarray, np.ndarray]:
+        """(c, dx): the downdate vector c = u / sqrt(s) and the error estimate K y = u y / s, both
+        zero where ``mask`` is False (``None``: applied everywhere)."""
+        if mask is None:
+            inv_s = 1.0 / s
+            return u * np.sqrt(inv_s), u * (y * inv_s)
+        w = np.where(mask, 1.0, 0.0)
+        w /= s
+        return u * np.sqrt(w), u * (w * y)
+
+    def _downdate(self, cs: list[np.ndarray]) -> None:
+        """_pk -= sum c c^T over the packed upper triangle, one row segment at a time."""
+        pk = self._pk
+        st = _ROW_START
+        cps = [c.take(_PERM_IDX, axis=0) for c in cs]  # storage order
+        if len(cps) == 2:
+            c1, c2 = cps
+            for p in range(9):
+                t = c1[p:] * c1[p]
+                t += c2[p:] * c2[p]
+                pk[st[p]:st[p + 1]] -= t
         else:
-            w = np.where(mask, 1.0, 0.0)
-            c = u * (np.sqrt(w / s))
-        # preallocated (9, 9, N) buffer: a fresh 81*N array per update would cost page faults
-        np.multiply(c[:, None, :], c[None, :, :], out=self._outer)
-        self.P -= self._outer
-        self._feedback(u * (w * y / s))
+            for c in cps:
+                for p in range(9):
+                    pk[st[p]:st[p + 1]] -= c[p:] * c[p]
 
-    def _entries(self, gyro, gyro_heading, sr, sl, ds, bb, dpsi, ca, sa, dt_s):
+    def _predict_fast(self, p, rs, block, sr, sl, ds, bb, dpsi, ca, sa, dt_s, vr, vl, vg):
+        """Rows R of F P into ``rs``, the R x R block of F P F^T + G V G^T into ``block`` (not yet
+        symmetrised), for the kind where every filter has its gyro increment and the heading
+        comes from odometry (module docstring). Returns G's wheel columns in rows (0, 1, 2)."""
+        mul = np.multiply
+        inv_b = 1.0 / bb
+        r3 = sr * inv_b
+        r4 = sl * inv_b
+        r5 = r3 - r4
+        r5 *= inv_b
+        hsr = 0.5 * sr
+        hsl = 0.5 * sl
+        dsc = ds * ca
+        dss = ds * sa
+        # rows: A_r = P_r + sum_c E_rc P_c   (scratch buffers stay warm in the cache)
+        v, u, t = self._s9
+        mul(p[3], r3, out=v)
+        v -= mul(p[4], r4, out=t)
+        v += mul(p[5], r5, out=t)
+        mul(p[3], hsr, out=u)
+        u += mul(p[4], hsl, out=t)
+        np.add(p[2], v, out=rs[2])
+        v *= 0.5
+        v += p[2]  # now M
+        a0 = rs[0]
+        mul(u, ca, out=a0)
+        a0 += p[0]
+        a0 -= mul(v, dss, out=t)
+        a1 = rs[1]
+        mul(u, sa, out=a1)
+        a1 += p[1]
+        a1 += mul(v, dsc, out=t)
+        a6 = rs[3]
+        mul(p[7], dpsi, out=a6)
+        a6 += p[6]
+        a6 += mul(p[8], dt_s, out=t)
+        # block: the same expressions on the columns of A
+        x = [rs[:, j] for j in range(9)]
+        v, u, t = self._s4
+        mul(x[3], r3, out=v)
+        v -= mul(x[4], r4, out=t)
+        v += mul(x[5], r5, out=t)
+        mul(x[3], hsr, out=u)
+        u += mul(x[4], hsl, out=t)
+        np.add(x[2], v, out=block[:, 2])
+        v *= 0.5
+        v += x[2]
+        b0 = block[:, 0]
+        mul(u, ca, out=b0)
+        b0 += x[0]
+        b0 -= mul(v, dss, out=t)
+        b1 = block[:, 1]
+        mul(u, sa, out=b1)
+        b1 += x[1]
+        b1 += mul(v, dsc, out=t)
+        b6 = block[:, 3]
+        mul(x[7], dpsi, out=b6)
+        b6 += x[6]
+        b6 += mul(x[8], dt_s, out=t)
+        # process noise: wheel noises into (0, 1, 2), gyro noise into theta_G (model.noise_entries)
+        k = 0.5 * ds * inv_b
+        hc = 0.5 * ca
+        hs = 0.5 * sa
+        kc = k * ca
+        ks = k * sa
+        g = self._g
+        np.subtract(hc, ks, out=g[0, 0])
+        np.add(hs, kc, out=g[0, 1])
+        g[0, 2] = inv_b
+        np.add(hc, ks, out=g[1, 0])
+        np.subtract(hs, kc, out=g[1, 1])
+        np.negative(inv_b, out=g[1, 2])
+        gv = self._gv
+        mul(g[0], vr, out=gv[0])
+        mul(g[1], vl, out=gv[1])
+        q, t = self._q3
+        mul(gv[0][:, None, :], g[0][None, :, :], out=q)
+        q += mul(gv[1][:, None, :], g[1][None, :, :], out=t)
+        block[:3, :3] += q
+        block[3, 3] += vg
+        return g
+
+    def _predict_generic(self, p, rs, block, gyro, gyro_heading, sr, sl, ds, bb, dpsi, ca, sa, dt_s, vr, vl, vg):
+        """As :meth:`_predict_fast` for any mix of kinds, from F's and G's entries; returns G's
+        wheel columns (rows R)."""
+        e, (gr, gl, gg) = self._entries_generic(gyro, gyro_heading, sr, sl, ds, bb, dpsi, ca, sa, dt_s)
+        for ii, r in enumerate(_ROWS):
+            acc = rs[ii]
+            np.copyto(acc, p[r])
+            for col, coef in e[r]:
+                acc += coef * p[col]
+        np.copyto(block, rs[:, _ROWS, :])  # (F P F^T)[R, R] = (F P)[R, R] + (F P)[R, :] E[R, :]^T
+        for jj, j in enumerate(_ROWS):
+            col_j = block[:, jj]
+            for col, coef in e[j]:
+                col_j += coef * rs[:, col]
+        for gk, vk in ((gr, vr), (gl, vl), (gg, vg)):
+            if gk is not None:
+                block += (gk * vk)[:, None, :] * gk[None, :, :]
+        if gg is None:  # the gyro noise enters theta_G only
+            block[3, 3] += vg
+        return gr, gl
+
+    def _entries_generic(self, gyro, gyro_heading, sr, sl, ds, bb, dpsi, ca, sa, dt_s):
         """F's changed rows as {row: [(col, coef), ...]} and G's columns as (4, N) arrays.
 
         When every filter has the same kind (the common case) only that kind's
@@ -117,11 +312,10 @@ class BatchedIKF:
             gr = [0.5 * ca - k * sa, 0.5 * sa + k * ca, inv_b, None]
             gl = [0.5 * ca + k * sa, 0.5 * sa - k * ca, -inv_b, None]
             if all_gyro:
-                e[6] = [(7, dpsi), (8, np.full(n, dt_s))]
+                e[6] = [(7, dpsi), (8, dt_s)]
                 gr[3] = np.zeros(n)
                 gl[3] = np.zeros(n)
-                gg = np.zeros((4, n))
-                gg[3] = 1.0
+                gg = None  # gyro noise only in theta_G: the caller adds it to the (6, 6) entry
             elif not gyro.any():
                 e[6] = [(3, r3), (4, r4), (5, r5)]
                 gr[3] = inv_b
@@ -172,121 +366,189 @@ class BatchedIKF:
             raise ValueError(f"dt_s must be a finite number > 0, got {dt_s!r}")
         n = self.n
         cfg = self.config
-        noise = cfg.noise
         self.t_s = self.t_s + dt_s if t_s is None else float(t_s)
         m_l = np.broadcast_to(np.asarray(d_left_m, dtype=float), (n,))
         m_r = np.broadcast_to(np.asarray(d_right_m, dtype=float), (n,))
         if not (np.isfinite(m_l).all() and np.isfinite(m_r).all()):
             raise ValueError("encoder increments must be finite")
-        nan = np.full(n, math.nan)
-        dpsi_m = nan if dpsi_rad is None else np.broadcast_to(np.asarray(dpsi_rad, dtype=float), (n,))
-        comp = nan if compass_rad is None else np.broadcast_to(np.asarray(compass_rad, dtype=float), (n,))
-        gyro = np.isfinite(dpsi_m)
-        gyro_heading = gyro if cfg.mode == "gyro" else np.zeros(n, dtype=bool)
+        if dpsi_rad is None:
+            dpsi_m = None
+            gyro = self._no
+            all_gyro = any_gyro = False
+        else:
+            dpsi_m = np.broadcast_to(np.asarray(dpsi_rad, dtype=float), (n,))
+            gyro = np.isfinite(dpsi_m)
+            all_gyro = bool(gyro.all())
+            any_gyro = all_gyro or bool(gyro.any())
+        heading_from_gyro = cfg.mode == "gyro" and any_gyro
+        gyro_heading = gyro if heading_from_gyro else self._no
 
         # ---- nav (nav.py, vectorised) ----
         sr = m_r / (1.0 + self.eps_r)
         sl = m_l / (1.0 + self.eps_l)
         bb = cfg.wheelbase_nominal_m + self.b_m
-        ds = 0.5 * (sr + sl)
-        dth_o = (sr - sl) / bb
-        dpsi = np.where(gyro, (np.where(gyro, dpsi_m, 0.0) - self.bias_g_rad_s * dt_s) / (1.0 + self.eps_g), 0.0)
-        dth = np.where(gyro_heading, dpsi, dth_o)
-        a = self.theta_rad + 0.5 * dth
+        ds = sr + sl
+        ds *= 0.5
+        dth_o = sr - sl
+        dth_o /= bb
+        if all_gyro:
+            dpsi = dpsi_m - self.bias_g_rad_s * dt_s
+            dpsi /= 1.0 + self.eps_g
+        elif any_gyro:
+            dpsi = np.where(gyro, (np.where(gyro, dpsi_m, 0.0) - self.bias_g_rad_s * dt_s) / (1.0 + self.eps_g), 0.0)
+        else:
+            dpsi = np.zeros(n)
+        dth = np.where(gyro_heading, dpsi, dth_o) if heading_from_gyro else dth_o
+        a = 0.5 * dth
+        a += self.theta_rad
         ca = np.cos(a)
         sa = np.sin(a)
         self.x_m += ds * ca
         self.y_m += ds * sa
         self.theta_rad += dth
-        self.theta_gyro_rad += np.where(gyro, dpsi, dth_o)
+        self.theta_gyro_rad += dpsi if all_gyro else np.where(gyro, dpsi, dth_o)
 
-        # ---- F and G entries (model.py, vectorised) ----
-        e, gcols = self._entries(gyro, gyro_heading, sr, sl, ds, bb, dpsi, ca, sa, dt_s)
-        p = self.P
-        rs = self._rs  # rows R of F P
-        for ii, r in enumerate(_ROWS):
-            acc = rs[ii]
-            acc[...] = p[r]
-            for col, coef in e[r]:
-                acc += coef * p[col]
-        block = rs[:, _ROWS, :]  # (F P F^T)[R, R] = (F P)[R, R] + (F P)[R, :] E[R, :]^T
-        for jj, j in enumerate(_ROWS):
-            col_j = block[:, jj]
-            for col, coef in e[j]:
-                col_j += coef * rs[:, col]
-        # ---- process noise G diag(v) G^T (only the R x R block), parameter random walks ----
-        vr = noise.encoder_var_m2_per_m * np.abs(sr)
-        vl = noise.encoder_var_m2_per_m * np.abs(sl)
-        vg = np.where(gyro, noise.gyro_arw_rad_per_rtsec ** 2 * dt_s, 0.0)
-        for gk, vk in zip(gcols, (vr, vl, vg)):
-            if gk is not None:
-                block += (gk * vk)[:, None, :] * gk[None, :, :]
-        block = 0.5 * (block + block.transpose(1, 0, 2))
-        for ii, r in enumerate(_ROWS):
-            p[r] = rs[ii]
-            p[:, r] = rs[ii]
-        p[_IDX_R[:, None], _IDX_R[None, :]] = block
-        for row, rate in zip(_PARAM_ROWS, self._q_param):
-            p[row, row] += rate * dt_s
+        # ---- prediction: rows R of F P F^T + Q (model.py, vectorised) ----
+        pk = self._pk
+        full = self._full
+        np.take(pk, _SYM81, axis=0, out=full, mode="clip")  # mode="clip": no buffered copy
+        p = full.reshape(9, 9, n)
+        rs = self._rs
+        block = self._block
+        vr = np.abs(sr)
+        vr *= self._k_e
+        vl = np.abs(sl)
+        vl *= self._k_e
+        vg_step = self._arw_var * dt_s
+        vg = vg_step if all_gyro else np.where(gyro, vg_step, 0.0)
+        if all_gyro and not heading_from_gyro:
+            gr, gl = self._predict_fast(p, rs, block, sr, sl, ds, bb, dpsi, ca, sa, dt_s, vr, vl, vg)
+        else:
+            gr, gl = self._predict_generic(p, rs, block, gyro, gyro_heading, sr, sl, ds, bb, dpsi, ca, sa, dt_s,
+                                           vr, vl, vg)
+        sym = self._sym
+        np.add(block, block.transpose(1, 0, 2), out=sym)
+        np.multiply(sym, 0.5, out=block)
+        np.take(self._w, _SRC_R, axis=0, out=pk[:_N_R_ENTRIES], mode="clip")
+        if dt_s != self._qdt_dt_s:  # parameter random walks
+            self._qdt = (self._q_param * dt_s)[:, None]
+            self._qdt_dt_s = dt_s
+        pk[_PARAM_DIAG] += self._qdt
 
         code_a = np.full(n, _OFF, dtype=np.int8)
         code_b = np.full(n, _OFF, dtype=np.int8)
+        downdates: list[np.ndarray] = []
+        c1 = None
+        v_rejected = None
         # ---- update A ----
         if cfg.update_a_on:
-            code_a[:] = np.where(gyro, _APPLIED, _SKIPPED)
-            # model.h_update_a_entries: H1 at sR* = dS + dpsi*B/2, sL* = dS - dpsi*B/2
+            code_a[:] = _APPLIED if all_gyro else np.where(gyro, _APPLIED, _SKIPPED)
+            # model.h_update_a_entries: H1 in columns (3, 4, 5, 7, 8) at sR* = dS + dpsi*B/2, sL* = dS - dpsi*B/2
             d_over_b = ds / bb
             half_psi = 0.5 * dpsi
-            h3, h4, h5, h7, h8 = d_over_b + half_psi, -(d_over_b - half_psi), dpsi / bb, -dpsi, -dt_s
+            h = self._h
+            np.add(d_over_b, half_psi, out=h[0])
+            np.subtract(half_psi, d_over_b, out=h[1])
+            np.divide(dpsi, bb, out=h[2])
+            np.negative(dpsi, out=h[3])
+            h[4] = -dt_s
             still = (sr == 0.0) & (sl == 0.0)  # standstill: H1 = [0, ..., 0, -dt]
             if still.any():
-                h3, h4, h5, h7 = (np.where(still, 0.0, v) for v in (h3, h4, h5, h7))
-            u = p[:, 3] * h3 + p[:, 4] * h4 + p[:, 5] * h5 + p[:, 7] * h7 + p[:, 8] * h8
-            s = (u[3] * h3 + u[4] * h4 + u[5] * h5 + u[7] * h7 + u[8] * h8
-                 + noise.encoder_var_m2_per_m * (np.abs(sr) + np.abs(sl)) / (bb * bb)
-                 + noise.gyro_arw_rad_per_rtsec ** 2 * dt_s)
+                h[:4, still] = 0.0
+            rows = self._param_rows
+            np.take(pk, _PARAM_ROWS_SYM, axis=0, out=rows, mode="clip")  # P' rows 3, 4, 5, 7, 8
+            u = np.einsum("cjn,cn->jn", rows.reshape(5, 9, n), h)  # P' h^T
+            s = u[3] * h[0]
+            s += u[4] * h[1]
+            s += u[5] * h[2]
+            s += u[7] * h[3]
+            s += u[8] * h[4]
+            s += (self._k_e / (bb * bb)) * (np.abs(sr) + np.abs(sl))
+            s += vg_step
             # u = P H^T + C: rows (0, 1, 2, 6) of the state/measurement noise correlation (model.py)
-            gr_, gl_, _ = gcols
             wr = vr / bb
-            wl = -vl / bb
-            u[0] += gr_[0] * wr + gl_[0] * wl
-            u[1] += gr_[1] * wr + gl_[1] * wl
-            u[2] += gr_[2] * wr + gl_[2] * wl
+            wl = vl / bb
+            u[:3] += gr[:3] * wr - gl[:3] * wl
             u[6] -= vg
-            y = np.where(gyro, dth_o - dpsi, 0.0)
+            y = dth_o - dpsi
             nis = y * y / s
-            accept = gyro & (nis <= cfg.gate_a_chi2)
-            rejected = gyro & ~accept
-            code_a[rejected] = _REJECTED
-            self._update(u, s, y, accept)
-            if rejected.any():  # follow the gyro over a rejected interval (see IndirectKalmanFilter)
-                self.theta_rad -= np.where(rejected, y, 0.0)
-                self.P[2, 2] += np.where(rejected, noise.gyro_arw_rad_per_rtsec ** 2 * dt_s, 0.0)
+            if all_gyro:
+                accept = nis <= cfg.gate_a_chi2
+            else:
+                y = np.where(gyro, y, 0.0)
+                accept = gyro & (nis <= cfg.gate_a_chi2)
+            if all_gyro and accept.all():
+                c1, dx = self._gain(u, s, y, None)
+            else:
+                rejected = gyro & ~accept
+                code_a[rejected] = _REJECTED
+                c1, dx = self._gain(u, s, y, accept)
+                if rejected.any():  # follow the gyro over a rejected interval (see IndirectKalmanFilter)
+                    self.theta_rad -= np.where(rejected, y, 0.0)
+                    v_rejected = np.where(rejected, vg_step, 0.0)
+            self._feedback(dx)
+            downdates.append(c1)
         # ---- update B ----
+        reset = None
         if cfg.update_b_on:
-            self._compass(comp, dt_s, code_b)
+            u2 = self._w.take(_SRC_ROW2, axis=0)  # row 2 of P'
+            if c1 is not None:
+                u2 -= c1 * c1[2]  # row 2 of the once-updated P
+            if v_rejected is not None:
+                u2[2] += v_rejected
+            c2, reset = self._compass(compass_rad, u2, dt_s, code_b)
+            if c2 is not None:
+                downdates.append(c2)
+        if downdates:
+            self._downdate(downdates)
+        if v_rejected is not None:
+            pk[_K22] += v_rejected
+        if reset is not None:
+            idx = np.flatnonzero(reset)
+            pk[np.ix_(_ROW2, idx)] = 0.0
+            pk[_K22, idx] = self.config.noise.compass_var_rad2
         return code_a, code_b
 
-    def _compass(self, comp: np.ndarray, dt_s: float, code_b: np.ndarray) -> None:
+    def _compass(self, compass_rad, u: np.ndarray, dt_s: float, code_b: np.ndarray
+                 ) -> tuple[np.ndarray | None, np.ndarray | None]:
+        """Update B from ``u = P e2``: feeds back, runs the gate state machine, returns the
+        downdate vector (None: nothing fused) and the mask of heading resets (None: none)."""
+        n = self.n
         cfg = self.config
         noise = cfg.noise
-        have = np.isfinite(comp)
-        code_b[:] = np.where(have, _APPLIED, _SKIPPED)
+        if compass_rad is None:
+            code_b[:] = _SKIPPED
+            comp = np.full(n, math.nan)
+            have = np.zeros(n, dtype=bool)
+        else:
+            comp = np.broadcast_to(np.asarray(compass_rad, dtype=float), (n,))
+            have = np.isfinite(comp)
+        all_have = bool(have.all())
         inflation = max(1.0, 2.0 * noise.compass_correlation_time_s / dt_s)
         var_raw = noise.compass_var_rad2
         r = var_raw * inflation
-        y = np.where(have, _wrap(self.theta_rad - np.where(have, comp, 0.0)), 0.0)
-        u = self.P[:, 2].copy()
+        if all_have:
+            code_b[:] = _APPLIED
+            y = _wrap(self.theta_rad - comp)
+        else:
+            code_b[:] = np.where(have, _APPLIED, _SKIPPED)
+            y = np.where(have, _wrap(self.theta_rad - np.where(have, comp, 0.0)), 0.0)
         p22 = u[2]
         s = p22 + r
         nis = y * y / (p22 + var_raw)
-        accept = have & (nis <= cfg.gate_b_chi2)
-        self._update(u, s, y, accept)
+        accept = nis <= cfg.gate_b_chi2
+        if not all_have:
+            accept &= have
         state = self.compass_state
         if accept.all():  # the common case: nothing else to do
+            c, dx = self._gain(u, s, y, None)
+            self._feedback(dx)
             state[:] = 0
             self._reject_since[:] = math.nan
-            return
+            return c, None
+        c, dx = self._gain(u, s, y, accept)
+        self._feedback(dx)
+        c = c if accept.any() else None
         was_failed = state == 2
         state[accept] = 0
         self._reject_since[accept] = math.nan
@@ -301,6 +563,7 @@ class BatchedIKF:
         self._consistent_n[fail] = 0
         self._last_innovation[fail] = y[fail]
         watch = rej & was_failed
+        reset = None
         if watch.any():
             limit = math.sqrt(cfg.gate_b_chi2) * math.sqrt(2.0) * math.sqrt(var_raw)
             consistent = np.abs(_wrap(y - self._last_innovation)) <= limit
@@ -309,14 +572,10 @@ class BatchedIKF:
             reset = watch & (self._consistent_n >= cfg.compass_recover_consistent_n)
             if reset.any():
                 self.theta_rad[reset] -= y[reset]
-                self.P[2, :, reset] = 0.0
-                self.P[:, 2, reset] = 0.0
-                self.P[2, 2, reset] = var_raw
                 state[reset] = 0
                 self._reject_since[reset] = math.nan
                 self._consistent_n[reset] = 0
                 code_b[reset] = _RESET
-
-    def covariance(self, k: int) -> np.ndarray:
-        """The 9x9 covariance of filter ``k``."""
-        return self.P[:, :, k].copy()
+            else:
+                reset = None
+        return c, reset
