@@ -8,7 +8,7 @@ else goes to the real backends.
 
 Readers (device I/O never happens on the tick thread):
 
-* robot -- ``PioneerRobot.service()`` every ``robot_service_period_s``
+* robot -- ``PioneerRobot.service()`` every ``robot_service_period_s`` (10 ms simulated, 20 ms real)
   (its own thread in real time), listeners push encoder samples and GYROpac
   readings into the feeds;
 * compass -- ``Cmps03Compass.poll()`` at its period;
@@ -237,8 +237,18 @@ def _gyro_model(cfg: BridgeConfig, adc: AdcSpec, *, sign: int = 1) -> Crs03Model
 def build_station(cfg: BridgeConfig, clock: Any, *, modes: list[str] | None = None, rig: Any = None,
                   sinks: SinkSet | None = None, on_record: Callable[[dict[str, Any]], None] | None = None,
                   capture: Any = None, calibration: Calibration | None = None,
-                  robot_service_period_s: float = 0.01) -> Station:
-    """Assemble (but do not start) a station on ``clock``."""
+                  robot_service_period_s: float | None = None) -> Station:
+    """Assemble (but do not start) a station on ``clock``.
+
+    ``robot_service_period_s`` defaults to 10 ms on a simulated clock (the lockstep
+    runs and their results as before) and to 20 ms in real time: SIPs and encoder
+    packets come at 10 Hz, so 50 Hz still services each within 20 ms of its
+    arrival, with half the wake-ups of the robot reader thread.
+    """
+    if robot_service_period_s is None:
+        robot_service_period_s = 0.01 if clock.simulated else 0.02
+    if not robot_service_period_s > 0:
+        raise ValueError(f"robot_service_period_s must be > 0, got {robot_service_period_s!r}")
     modes = modes or [cfg.filter.mode]
     closers: list[Callable[[], None]] = []
     taps = capture
