@@ -61,7 +61,6 @@ COMPASS_STATES = ("ok", "rejecting", "failed")
 _OFF, _SKIPPED, _APPLIED, _REJECTED, _RESET = range(5)
 _ROWS = (0, 1, 2, 6)
 _PARAM_ROWS = (3, 4, 5, 7, 8)
-_FEEDBACK_SIGN = np.array([1.0, 1.0, 1.0, -1.0, -1.0, -1.0, 1.0, -1.0, -1.0])[:, None]
 
 # ---- packed storage (see module docstring) ----
 _PERM = _ROWS + _PARAM_ROWS
@@ -78,11 +77,12 @@ _N_R_ENTRIES = _ROW_START[len(_ROWS)]  # 30: entries (i, j) with i or j in R
 #: gather from it: R x R entries from the block, R x parameter entries from rs
 _SRC_R = np.array([36 + 4 * _PU[k] + _QU[k] if _QU[k] < 4 else _PU[k] * 9 + _PERM[_QU[k]]
                    for k in range(_N_R_ENTRIES)], dtype=np.intp)
-#: row 2 of P' (state order) from W
-_SRC_ROW2 = np.array([36 + 4 * 2 + _ROWS.index(j) if j in _ROWS else 2 * 9 + j for j in range(9)], dtype=np.intp)
+#: row 2 of P' in storage order from W (R x R entries from the block's upper triangle, as stored)
+_SRC_ROW2 = np.array([36 + 4 * min(2, q) + max(2, q) if q < 4 else 2 * 9 + _PERM[q] for q in range(9)],
+                     dtype=np.intp)
 _PARAM_DIAG = np.array([_PIDX[r, r] for r in _PARAM_ROWS], dtype=np.intp)
-#: P' rows 3, 4, 5, 7, 8 (all columns, state order) as one gather from the packed array
-_PARAM_ROWS_SYM = _PIDX[list(_PARAM_ROWS)].ravel()
+#: P' rows 3, 4, 5, 7, 8 (all columns, storage order) as one gather from the packed array
+_PARAM_ROWS_SYM = _PIDX[np.ix_(_PARAM_ROWS, _PERM)].ravel()
 _K22 = int(_PIDX[2, 2])
 _ROW2 = _PIDX[2].copy()
 _PERM_IDX = np.array(_PERM, dtype=np.intp)
@@ -102,12 +102,13 @@ class BatchedIKF:
         self.n = n
         self.config = config
         cal = calibration if calibration is not None else Calibration()
-        # the nav states of all filters in one (9, N) array, rows in error-state order, so that
-        # the feedback is one vector operation; the named attributes are views of its rows
+        # the nav states of all filters in one (9, N) array, rows in the storage order of the error
+        # states (_PERM), so that the feedback is two vector operations (pose and heading errors are
+        # subtracted, parameter residuals added: state.py); the named attributes are views of its rows
         self._nav = np.empty((9, n))
-        self._nav[:] = np.array([pose[0], pose[1], pose[2], cal.eps_r, cal.eps_l, cal.b_m, pose[2], cal.eps_g,
+        self._nav[:] = np.array([pose[0], pose[1], pose[2], pose[2], cal.eps_r, cal.eps_l, cal.b_m, cal.eps_g,
                                  cal.bias_g_rad_s], dtype=float)[:, None]
-        (self.x_m, self.y_m, self.theta_rad, self.eps_r, self.eps_l, self.b_m, self.theta_gyro_rad, self.eps_g,
+        (self.x_m, self.y_m, self.theta_rad, self.theta_gyro_rad, self.eps_r, self.eps_l, self.b_m, self.eps_g,
          self.bias_g_rad_s) = self._nav
         p0 = initial_covariance(config.noise, calibration)
         self._pk = np.repeat(p0[_PERM_IDX[_PU], _PERM_IDX[_QU]][:, None], n, axis=1)
@@ -116,7 +117,6 @@ class BatchedIKF:
         self._w = np.empty((52, n))
         self._rs = self._w[:36].reshape(4, 9, n)
         self._block = self._w[36:].reshape(4, 4, n)
-        self._sym = np.empty((4, 4, n))
         self._param_rows = np.empty((45, n))
         self._h = np.empty((5, n))
         self._s9 = np.empty((3, 9, n))
@@ -149,9 +149,10 @@ class BatchedIKF:
 
     # -- helpers -----------------------------------------------------------------------------------
     def _feedback(self, dx: np.ndarray) -> None:
-        """Pose/heading errors are subtracted, parameter residuals added (state.py)."""
-        dx *= _FEEDBACK_SIGN
-        self._nav -= dx
+        """``dx`` in storage order: pose/heading errors are subtracted, parameter residuals added."""
+        nav = self._nav
+        nav[:4] -= dx[:4]
+        nav[4:] += dx[4:]
 
     @staticmethod
     def _gain(u: np.ndarray, s: np.ndarray, y: np.ndarray, mask: np.ndarray | None
@@ -166,18 +167,17 @@ class BatchedIKF:
         return u * np.sqrt(w), u * (w * y)
 
     def _downdate(self, cs: list[np.ndarray]) -> None:
-        """_pk -= sum c c^T over the packed upper triangle, one row segment at a time."""
+        """_pk -= sum c c^T over the packed upper triangle (c in storage order), one row at a time."""
         pk = self._pk
         st = _ROW_START
-        cps = [c.take(_PERM_IDX, axis=0) for c in cs]  # storage order
-        if len(cps) == 2:
-            c1, c2 = cps
+        if len(cs) == 2:
+            c1, c2 = cs
             for p in range(9):
                 t = c1[p:] * c1[p]
                 t += c2[p:] * c2[p]
                 pk[st[p]:st[p + 1]] -= t
         else:
-            for c in cps:
+            for c in cs:
                 for p in range(9):
                     pk[st[p]:st[p + 1]] -= c[p:] * c[p]
 
@@ -426,9 +426,8 @@ class BatchedIKF:
         else:
             gr, gl = self._predict_generic(p, rs, block, gyro, gyro_heading, sr, sl, ds, bb, dpsi, ca, sa, dt_s,
                                            vr, vl, vg)
-        sym = self._sym
-        np.add(block, block.transpose(1, 0, 2), out=sym)
-        np.multiply(sym, 0.5, out=block)
+        # only the block's upper triangle is stored (P stays exactly symmetric; the two halves of
+        # F P F^T differ by rounding only)
         np.take(self._w, _SRC_R, axis=0, out=pk[:_N_R_ENTRIES], mode="clip")
         if dt_s != self._qdt_dt_s:  # parameter random walks
             self._qdt = (self._q_param * dt_s)[:, None]
@@ -457,19 +456,15 @@ class BatchedIKF:
                 h[:4, still] = 0.0
             rows = self._param_rows
             np.take(pk, _PARAM_ROWS_SYM, axis=0, out=rows, mode="clip")  # P' rows 3, 4, 5, 7, 8
-            u = np.einsum("cjn,cn->jn", rows.reshape(5, 9, n), h)  # P' h^T
-            s = u[3] * h[0]
-            s += u[4] * h[1]
-            s += u[5] * h[2]
-            s += u[7] * h[3]
-            s += u[8] * h[4]
+            u = np.einsum("cjn,cn->jn", rows.reshape(5, 9, n), h)  # P' h^T, storage order
+            s = np.einsum("cn,cn->n", u[4:], h)
             s += (self._k_e / (bb * bb)) * (np.abs(sr) + np.abs(sl))
             s += vg_step
             # u = P H^T + C: rows (0, 1, 2, 6) of the state/measurement noise correlation (model.py)
             wr = vr / bb
             wl = vl / bb
             u[:3] += gr[:3] * wr - gl[:3] * wl
-            u[6] -= vg
+            u[3] -= vg  # theta_G
             y = dth_o - dpsi
             nis = y * y / s
             if all_gyro:
