@@ -121,6 +121,11 @@ class BatchedIKF:
         self._h = np.empty((5, n))
         self._s9 = np.empty((3, 9, n))
         self._s4 = np.empty((3, 4, n))
+        self._s18 = np.empty((2, 9, n))
+        self._s8 = np.empty((4, 2, n))
+        self._cs = np.empty((2, n))
+        self._dd = np.empty((2, n))
+        self._kw = np.empty((2, n))
         self._g = np.empty((2, 3, n))
         self._gv = np.empty((2, 3, n))
         self._q3 = np.empty((2, 3, 3, n))
@@ -181,10 +186,12 @@ class BatchedIKF:
                 for p in range(9):
                     pk[st[p]:st[p + 1]] -= c[p:] * c[p]
 
-    def _predict_fast(self, p, rs, block, sr, sl, ds, bb, dpsi, ca, sa, dt_s, vr, vl, vg):
-        """Rows R of F P into ``rs``, the R x R block of F P F^T + G V G^T into ``block`` (not yet
-        symmetrised), for the kind where every filter has its gyro increment and the heading
-        comes from odometry (module docstring). Returns G's wheel columns in rows (0, 1, 2)."""
+    def _predict_fast(self, p, rs, block, sr, sl, ds, bb, dpsi, cs, dscs, dt_s, vr, vl, vg):
+        """Rows R of F P into ``rs``, the R x R block of F P F^T + G V G^T into ``block`` (upper
+        triangle used), for the kind where every filter has its gyro increment and the heading
+        comes from odometry (module docstring). ``cs`` = (cos a, sin a), ``dscs`` = dS * cs.
+        Rows 0 and 1 share U and M, so they are computed as one (2, ...) operation with the
+        coefficient pairs (c, s) and (-dS s, dS c). Returns G's wheel columns in rows (0, 1, 2)."""
         mul = np.multiply
         inv_b = 1.0 / bb
         r3 = sr * inv_b
@@ -193,10 +200,14 @@ class BatchedIKF:
         r5 *= inv_b
         hsr = 0.5 * sr
         hsl = 0.5 * sl
-        dsc = ds * ca
-        dss = ds * sa
+        dd = self._dd  # (-dS s, dS c)
+        np.negative(dscs[1], out=dd[0])
+        dd[1] = dscs[0]
+        cs_col = cs[:, None, :]
+        dd_col = dd[:, None, :]
         # rows: A_r = P_r + sum_c E_rc P_c   (scratch buffers stay warm in the cache)
         v, u, t = self._s9
+        t2 = self._s18
         mul(p[3], r3, out=v)
         v -= mul(p[4], r4, out=t)
         v += mul(p[5], r5, out=t)
@@ -205,14 +216,10 @@ class BatchedIKF:
         np.add(p[2], v, out=rs[2])
         v *= 0.5
         v += p[2]  # now M
-        a0 = rs[0]
-        mul(u, ca, out=a0)
-        a0 += p[0]
-        a0 -= mul(v, dss, out=t)
-        a1 = rs[1]
-        mul(u, sa, out=a1)
-        a1 += p[1]
-        a1 += mul(v, dsc, out=t)
+        a01 = rs[0:2]
+        mul(u, cs_col, out=a01)
+        a01 += p[0:2]
+        a01 += mul(v, dd_col, out=t2)
         a6 = rs[3]
         mul(p[7], dpsi, out=a6)
         a6 += p[6]
@@ -220,6 +227,7 @@ class BatchedIKF:
         # block: the same expressions on the columns of A
         x = [rs[:, j] for j in range(9)]
         v, u, t = self._s4
+        t2 = self._s8
         mul(x[3], r3, out=v)
         v -= mul(x[4], r4, out=t)
         v += mul(x[5], r5, out=t)
@@ -228,30 +236,24 @@ class BatchedIKF:
         np.add(x[2], v, out=block[:, 2])
         v *= 0.5
         v += x[2]
-        b0 = block[:, 0]
-        mul(u, ca, out=b0)
-        b0 += x[0]
-        b0 -= mul(v, dss, out=t)
-        b1 = block[:, 1]
-        mul(u, sa, out=b1)
-        b1 += x[1]
-        b1 += mul(v, dsc, out=t)
+        b01 = block[:, 0:2]
+        mul(u[:, None, :], cs, out=b01)
+        b01 += rs[:, 0:2]
+        b01 += mul(v[:, None, :], dd, out=t2)
         b6 = block[:, 3]
         mul(x[7], dpsi, out=b6)
         b6 += x[6]
         b6 += mul(x[8], dt_s, out=t)
-        # process noise: wheel noises into (0, 1, 2), gyro noise into theta_G (model.noise_entries)
+        # process noise: wheel noises into (0, 1, 2), gyro noise into theta_G (model.noise_entries):
+        # G[0:2, R] = (c, s)/2 + (-k s, k c),  G[0:2, L] = (c, s)/2 - (-k s, k c),  k = dS / (2B)
         k = 0.5 * ds * inv_b
-        hc = 0.5 * ca
-        hs = 0.5 * sa
-        kc = k * ca
-        ks = k * sa
+        hcs = 0.5 * cs
+        kw = self._kw
+        mul(dd, 0.5 * inv_b, out=kw)  # (-k s, k c)
         g = self._g
-        np.subtract(hc, ks, out=g[0, 0])
-        np.add(hs, kc, out=g[0, 1])
+        np.add(hcs, kw, out=g[0, :2])
+        np.subtract(hcs, kw, out=g[1, :2])
         g[0, 2] = inv_b
-        np.add(hc, ks, out=g[1, 0])
-        np.subtract(hs, kc, out=g[1, 1])
         np.negative(inv_b, out=g[1, 2])
         gv = self._gv
         mul(g[0], vr, out=gv[0])
@@ -261,6 +263,7 @@ class BatchedIKF:
         q += mul(gv[1][:, None, :], g[1][None, :, :], out=t)
         block[:3, :3] += q
         block[3, 3] += vg
+        del k
         return g
 
     def _predict_generic(self, p, rs, block, gyro, gyro_heading, sr, sl, ds, bb, dpsi, ca, sa, dt_s, vr, vl, vg):
@@ -401,10 +404,12 @@ class BatchedIKF:
         dth = np.where(gyro_heading, dpsi, dth_o) if heading_from_gyro else dth_o
         a = 0.5 * dth
         a += self.theta_rad
-        ca = np.cos(a)
-        sa = np.sin(a)
-        self.x_m += ds * ca
-        self.y_m += ds * sa
+        cs = self._cs
+        np.cos(a, out=cs[0])
+        np.sin(a, out=cs[1])
+        ca, sa = cs
+        dscs = ds * cs
+        self._nav[0:2] += dscs  # x, y
         self.theta_rad += dth
         self.theta_gyro_rad += dpsi if all_gyro else np.where(gyro, dpsi, dth_o)
 
@@ -422,7 +427,7 @@ class BatchedIKF:
         vg_step = self._arw_var * dt_s
         vg = vg_step if all_gyro else np.where(gyro, vg_step, 0.0)
         if all_gyro and not heading_from_gyro:
-            gr, gl = self._predict_fast(p, rs, block, sr, sl, ds, bb, dpsi, ca, sa, dt_s, vr, vl, vg)
+            gr, gl = self._predict_fast(p, rs, block, sr, sl, ds, bb, dpsi, cs, dscs, dt_s, vr, vl, vg)
         else:
             gr, gl = self._predict_generic(p, rs, block, gyro, gyro_heading, sr, sl, ds, bb, dpsi, ca, sa, dt_s,
                                            vr, vl, vg)
