@@ -69,6 +69,41 @@ class RigOptions:
         return params
 
 
+class _MeanYawRate:
+    """The true body rotation rate a gyro senses: the mean over the time since the previous call.
+
+    The gyro emulator asks for the rate once per internal step (5 ms at 200 Hz) and
+    holds it over the next step. The world's instantaneous ``true_yaw_rate_rad_s`` is
+    the wheel speeds over the true wheelbase (plus bumps): it misses the heading walk
+    of wheel slip, which is white in distance and has no rate. A real gyro senses
+    the body's rotation, slip included, so the gyro input is the difference of the
+    true heading (which includes slip and bumps) over the last step::
+
+        rate_k = (theta(t_k) - theta(t_{k-1})) / (t_k - t_{k-1})
+
+    The integral of the gyro input then equals the true heading change exactly.
+    (Before this, the emulated gyro did not see slip, so odometry and gyro agreed
+    about a heading walk that the truth had and neither sensor saw: the filter,
+    which models slip as seen by the gyro, was overconfident.)
+    """
+
+    def __init__(self, world: World, clock: Clock) -> None:
+        self._world = world
+        self._clock = clock
+        self._t_s = clock.now()
+        self._theta_rad = world.true_heading_rad()
+
+    def __call__(self) -> float:
+        t_s = self._clock.now()
+        theta = self._world.true_heading_rad()
+        dt = t_s - self._t_s
+        if dt <= 0.0:
+            return self._world.true_yaw_rate_rad_s()
+        rate = (theta - self._theta_rad) / dt
+        self._t_s, self._theta_rad = t_s, theta
+        return rate
+
+
 class EmulatedRig:
     """The Pioneer-II with its CMPS03 and CRS03, in software."""
 
@@ -78,7 +113,8 @@ class EmulatedRig:
         o = self.options
         self.world = World(o.world_params(), clock=clock)
         gyro_err = self.world.gyro_error_params()
-        self.gyro = Crs03Emulator(self.world.true_yaw_rate_rad_s, clock, scale_error=gyro_err.scale - 1.0,
+        self._gyro_input = _MeanYawRate(self.world, clock)
+        self.gyro = Crs03Emulator(self._gyro_input, clock, scale_error=gyro_err.scale - 1.0,
                                   bias_rad_s=gyro_err.bias_rad_s, noise_density_deg_s_rthz=o.gyro_noise_density_deg_s_rthz,
                                   bias_drift_rad_s_per_s=o.gyro_bias_drift_rad_s_per_s,
                                   seed=o.seed * 7919 + 1, internal_rate_hz=o.gyro_internal_rate_hz)

@@ -443,6 +443,18 @@ class World(DiffDriveBody):
         if self.on_truth is not None:
             self.on_truth(sample)
 
+    def encoder_ticks(self) -> tuple[int, int]:
+        """The ticks the encoders count at the clock's now.
+
+        Stepped first: the robot's controller latches its counters at the instant it
+        builds a packet. Without the step, a packet built between two world steps
+        carried counts up to one step (5 ms) old while its rotation was already
+        under way, an emulation artefact that misaligned encoders and gyro.
+        """
+        with self._lock:
+            self.sync()
+            return super().encoder_ticks()
+
     def true_yaw_rate_rad_s(self) -> float:
         """Instantaneous true yaw rate, CCW + (wheel speeds over the true wheelbase, plus bumps)."""
         with self._lock:

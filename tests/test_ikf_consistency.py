@@ -26,9 +26,13 @@ from firmware_bridge.estimation.consistency import (
     nis,
 )
 from firmware_bridge.estimation.ikf import FilterConfig
+from firmware_bridge.estimation.noise import NoiseConfig
 
 N_RUNS = 50
 CHECK_EVERY = 50
+# the filter's noise matched to this synthetic world (synthetic_drive's encoder noise 1e-5 m^2/m and
+# its white 1 deg + 2.5 deg sinusoidal compass), not the defaults, which describe the emulated floor
+NOISE = NoiseConfig(encoder_var_m2_per_m=1.0e-5, compass_correlation_time_s=1.0)
 
 
 def _prior() -> Calibration:
@@ -48,7 +52,7 @@ def monte_carlo():
     n_steps = runs.d_left_m.shape[1]
     out = {}
     for mode in ("odometry", "gyro", "og", "ogc"):
-        f = BatchedIKF(N_RUNS, FilterConfig(mode=mode, wheelbase_nominal_m=B_NOMINAL_M), calibration=prior)
+        f = BatchedIKF(N_RUNS, FilterConfig(mode=mode, wheelbase_nominal_m=B_NOMINAL_M, noise=NOISE), calibration=prior)
         nees_t = []
         for k in range(n_steps):
             f.step(runs.dt_s, runs.d_left_m[:, k], runs.d_right_m[:, k], runs.dpsi_rad[:, k],

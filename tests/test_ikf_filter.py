@@ -253,8 +253,12 @@ def test_odometry_mode_covariance_grows_honestly():
     # 4 m straight, lateral error by hand: differential scale (d = deps_R - deps_L) turns the
     # heading by d*L/B, so y ~ d*L^2/(2B); slip noise (var 2*k_e*s/B^2 of heading per step)
     # gives var 2*k_e*L^3/(3*B^2); the start heading 1 mrad gives 1e-3*L.
-    L, B, k_e = 4.0, 0.357, 1e-5
-    var_scale = (math.hypot(2.8e-3, 2.1e-3) * L ** 2 / (2 * B)) ** 2
+    noise = f.config.noise
+    L, B, k_e = 4.0, 0.357, noise.encoder_var_m2_per_m
+    # prior of d: the second moments about zero (var_r + var_l - 2 E[eps_r eps_l], noise.py)
+    prior = noise.prior_parameter_cov()
+    var_d = prior[0][0] + prior[1][1] - 2 * prior[0][1]
+    var_scale = var_d * (L ** 2 / (2 * B)) ** 2
     var_slip = 2 * k_e * L ** 3 / (3 * B ** 2)
     var_start = (1e-3 * L) ** 2
     lateral_sigma = math.sqrt(r.cov_pose[1][1])

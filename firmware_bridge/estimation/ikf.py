@@ -93,13 +93,18 @@ class FilterConfig:
 
 
 def initial_covariance(noise: NoiseConfig, calibration: Calibration | None) -> np.ndarray:
-    """Diagonal start covariance: pose from the noise config, parameters from calibration or priors."""
+    """Start covariance: pose from the noise config (diagonal); parameters from a calibration file
+    (diagonal, its variances) or else the prior's second-moment matrix (``NoiseConfig.prior_parameter_cov``)."""
     p = np.zeros((N_STATES, N_STATES))
     p[0, 0] = p[1, 1] = noise.initial_position_std_m ** 2
     p[2, 2] = p[6, 6] = noise.initial_heading_std_rad ** 2
     prior = noise.prior_parameter_var()
-    variances = prior if calibration is None else calibration.variances
-    for row, var, var0 in zip(PARAMETER_STATES, variances, prior):
+    if calibration is None:
+        # Table 1's second moment about the nominal (zero) start values, cross terms included
+        rows = np.array(PARAMETER_STATES)
+        p[np.ix_(rows, rows)] = np.array(noise.prior_parameter_cov())
+        return p
+    for row, var, var0 in zip(PARAMETER_STATES, calibration.variances, prior):
         # a calibration file with a zero variance would freeze the parameter; keep a small floor
         p[row, row] = max(var, 1e-4 * var0)
     return p

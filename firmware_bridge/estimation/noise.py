@@ -7,26 +7,49 @@ Where the numbers come from (``/shared/protocols`` notes, seed paper Table 1):
   i.e. an angle random walk of 0.05 deg/sqrt(s) = 8.73e-4 rad/sqrt(s).
 * Compass (CMPS03): accuracy about 3-4 deg, resolution 0.1 deg. The accuracy is
   dominated by slowly varying deviation (hard/soft iron, tilt), not white noise,
-  so the filter treats it as correlated: see ``compass_correlation_time_s``
-  (1 s: chosen with the synthetic Monte Carlo of tests/test_ikf_consistency.py,
-  a 2.5 deg hard-iron deviation plus 1 deg white noise, where 1-2 s keep the
-  ogc pose NEES inside its 95 % band; it is a tuning, not a datasheet figure).
-* Encoders: slip and tread noise, variance proportional to the distance rolled
-  (the usual model, Chong & Kleeman); 1e-5 m^2 per metre (3 mm std per metre of
-  travel per wheel) is an assumption for rubber tyres on a lab floor.
-* Priors of the five calibration parameters: the root-mean-square about zero of
-  a uniform spread over the seed paper's Table 1 ranges (which are printed as
-  1 + eps)::
+  so the filter treats it as correlated: each reading's variance is inflated by
+  ``2*tau/dt`` (``compass_correlation_time_s``, below).
+* Encoders: the variance of each wheel's increment grows with the distance it
+  rolled (slip and tread, Chong & Kleeman). 1e-6 m^2 per metre (1 mm std per
+  square-root metre per wheel) is the emulated floor's documented assumption
+  (``emulators.world.NonSystematicErrors.typical``); the tick quantisation
+  (1/128 mm) adds ~5e-12 m^2 per increment, negligible. (It was 1e-5, ten times
+  the world's slip: odometry's NEES then sat at 0.6, far below its band.) Bumps
+  (a 0.5 deg heading kick per 50 m) are not in this figure: update A's gate
+  catches them and the heading follows the gyro over that interval.
+* Compass correlation. The emulated CMPS03 error is 1 deg of white noise plus a
+  deviation that is a function of the bearing (offset plus a one-cycle sinusoid
+  of up to 3 deg, ``emulators.world``), as hard/soft iron makes it on a real
+  robot: constant while the robot holds a heading and changing at a turn. Its
+  correlation time is therefore about the time spent on one heading (a leg of
+  the rectangle, 2.0-2.5 m at 0.2 m/s, lasts 10-12.5 s), but the filter has no
+  state for it, and a long time makes the compass slow to pull back a heading
+  that an unmodelled event (a fault, a bump) knocked off. 3 s is a tuning
+  between the two, measured on the emulated stack: ogc's average final NEES
+  over 50 rectangle runs was 2.70 (band [2.36, 3.72]) with 3 s, and the
+  10-minute fault soak (tests/test_soak.py, seed 2) kept the heading within
+  4.6 deg (with 10 s: 7.1 deg). With the former 1 s, ogc's NEES was 9-11 and
+  ogc ended worse than og. It is not a datasheet figure.
+* Priors of the five calibration parameters, from the seed paper's Table 1
+  (printed as 1 + eps). The filter starts at the nominal values (zero), so the
+  prior covariance is the second moment *about zero* of a uniform draw inside
+  Table 1: the uniform variance plus the square of its mean on the diagonal, and
+  the product of the means off the diagonal (``prior_parameter_cov``)::
 
-      left  encoder 0.9962-1.0004  -> eps_l in [-3.8e-3, 0.4e-3]  rms 2.1e-3
-      right encoder 0.9947-1.0010  -> eps_r in [-5.3e-3, 1.0e-3]  rms 2.8e-3
-      wheelbase error 0-9 mm                                      rms 5.2 mm (1.5 % of B)
-      gyro scale 1.0000-1.0078     -> eps_g in [0, 7.8e-3]        rms 4.5e-3
-      gyro bias -0.0004..0.0038 rad/s                             rms 2.1e-3 rad/s
+      left  encoder 0.9962-1.0004  -> eps_l in [-3.8e-3, 0.4e-3]  mean -1.7e-3  std 1.2e-3
+      right encoder 0.9947-1.0010  -> eps_r in [-5.3e-3, 1.0e-3]  mean -2.15e-3 std 1.8e-3
+      wheelbase error 0-9 mm                                      mean 4.5 mm   std 2.6 mm
+      gyro scale 1.0000-1.0078     -> eps_g in [0, 7.8e-3]        mean 3.9e-3   std 2.25e-3
+      gyro bias -0.0004..0.0038 rad/s                             rms 2.1e-3 rad/s, mean taken as 0
 
-  The gyro scale prior (0.45 %) is tighter than the wheelbase one (b/B about
-  1.5 %), as the design note advises: without the compass the turning
-  discrepancy is split by these priors.
+  The gyro bias mean is not used: the bridge measures the gyro null at
+  standstill before it starts, so the filter sees a residual of unknown sign
+  (its variance stays the Table 1 second moment: conservative). The off-diagonal
+  terms matter: both encoder scales of Table 1 are mostly below 1, so their
+  common mode is larger than two independent zero-mean priors would say, and it
+  is the combination no measurement here can reveal. The gyro scale prior
+  (0.58 % rms) is tighter than the wheelbase one (b/B about 1.5 %), as the design
+  note advises: without the compass the turning discrepancy is split by these.
 """
 
 from __future__ import annotations
@@ -40,7 +63,7 @@ __all__ = ["NoiseConfig"]
 @dataclass(frozen=True, slots=True)
 class NoiseConfig:
     # -- encoders: variance of each wheel's increment per metre it rolled
-    encoder_var_m2_per_m: float = 1.0e-5
+    encoder_var_m2_per_m: float = 1.0e-6
     # -- gyro: angle random walk (std of the integrated angle after 1 s of integration)
     gyro_arw_rad_per_rtsec: float = math.radians(0.05)
     # -- compass: total std of one reading (accuracy 3-4 deg) and the time over which
@@ -48,7 +71,7 @@ class NoiseConfig:
     #    2*tau/dt so that tau seconds of readings carry the information of one
     #    independent reading (first-order Gauss-Markov equivalence).
     compass_std_deg: float = 3.5
-    compass_correlation_time_s: float = 1.0
+    compass_correlation_time_s: float = 3.0
     # -- random walks of the calibration parameters (std growth per sqrt(second))
     encoder_scale_rw_std_per_rtsec: float = 1.0e-6
     wheelbase_rw_std_m_per_rtsec: float = 1.0e-6
@@ -57,18 +80,25 @@ class NoiseConfig:
     # -- initial pose uncertainty (the start pose is surveyed, but not perfectly)
     initial_position_std_m: float = 1.0e-3
     initial_heading_std_rad: float = 1.0e-3
-    # -- prior std of the calibration parameters when no calibration file is given
-    prior_eps_r_std: float = 2.8e-3
-    prior_eps_l_std: float = 2.1e-3
-    prior_b_std_m: float = 5.2e-3
-    prior_eps_g_std: float = 4.5e-3
+    # -- prior of the calibration parameters when no calibration file is given: Table 1 as a
+    #    uniform draw, std (width / sqrt(12)) and mean; the filter starts at zero, see the docstring
+    prior_eps_r_std: float = 6.3e-3 / math.sqrt(12.0)
+    prior_eps_l_std: float = 4.2e-3 / math.sqrt(12.0)
+    prior_b_std_m: float = 9.0e-3 / math.sqrt(12.0)
+    prior_eps_g_std: float = 7.8e-3 / math.sqrt(12.0)
     prior_bias_g_std_rad_s: float = 2.1e-3
+    prior_eps_r_mean: float = -2.15e-3
+    prior_eps_l_mean: float = -1.7e-3
+    prior_b_mean_m: float = 4.5e-3
+    prior_eps_g_mean: float = 3.9e-3
+    prior_bias_g_mean_rad_s: float = 0.0
 
     def __post_init__(self) -> None:
         for name in self.__dataclass_fields__:
             value = getattr(self, name)
-            if not isinstance(value, int | float) or not math.isfinite(value) or value < 0:
-                raise ValueError(f"NoiseConfig.{name} must be a finite number >= 0, got {value!r}")
+            if not isinstance(value, int | float) or not math.isfinite(value) or (
+                    value < 0 and not name.endswith(("_mean", "_mean_m", "_mean_rad_s"))):
+                raise ValueError(f"NoiseConfig.{name} must be a finite number (>= 0 unless a mean), got {value!r}")
 
     @property
     def compass_var_rad2(self) -> float:
@@ -81,7 +111,19 @@ class NoiseConfig:
         return (e, e, self.wheelbase_rw_std_m_per_rtsec ** 2, self.gyro_scale_rw_std_per_rtsec ** 2,
                 self.gyro_bias_rw_std_rad_s_per_rtsec ** 2)
 
+    def prior_parameter_mean(self) -> tuple[float, float, float, float, float]:
+        """Means of (eps_r, eps_l, b_m, eps_g, bias_g) under the prior (the filter starts at 0)."""
+        return (self.prior_eps_r_mean, self.prior_eps_l_mean, self.prior_b_mean_m, self.prior_eps_g_mean,
+                self.prior_bias_g_mean_rad_s)
+
     def prior_parameter_var(self) -> tuple[float, float, float, float, float]:
-        """Prior variances of (eps_r, eps_l, b_m, eps_g, bias_g)."""
-        return (self.prior_eps_r_std ** 2, self.prior_eps_l_std ** 2, self.prior_b_std_m ** 2,
-                self.prior_eps_g_std ** 2, self.prior_bias_g_std_rad_s ** 2)
+        """Second moments about zero of (eps_r, eps_l, b_m, eps_g, bias_g): std^2 + mean^2."""
+        stds = (self.prior_eps_r_std, self.prior_eps_l_std, self.prior_b_std_m, self.prior_eps_g_std,
+                self.prior_bias_g_std_rad_s)
+        return tuple(s_ * s_ + m * m for s_, m in zip(stds, self.prior_parameter_mean()))  # type: ignore[return-value]
+
+    def prior_parameter_cov(self) -> list[list[float]]:
+        """5x5 second-moment matrix about zero: diag(std^2) + mean mean^T (the start estimate is 0)."""
+        mean = self.prior_parameter_mean()
+        var = self.prior_parameter_var()
+        return [[var[i] if i == j else mean[i] * mean[j] for j in range(5)] for i in range(5)]

@@ -188,7 +188,8 @@ class NavigationBridge:
         g = self.gyro.integrate(t0, t1)
         if g.complete:
             return g.dpsi_rad
-        last = self.gyro.last_arrival_s
+        # the newest sample's instant (its read time less the gyro chain's delay, feeds.GyroFeed)
+        last = getattr(self.gyro, "last_signal_s", self.gyro.last_arrival_s)
         if last is not None and g.n_samples > 0 and t1 - last <= self.limits.gyro_hold_max_s \
                 and g.gap_s <= self.limits.gyro_hold_max_s + (t1 - t0) / max(g.n_samples, 1):
             return g.dpsi_rad  # the interval's end is a few ms past the newest sample: rate held
