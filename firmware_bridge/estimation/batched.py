@@ -172,19 +172,18 @@ class BatchedIKF:
         return u * np.sqrt(w), u * (w * y)
 
     def _downdate(self, cs: list[np.ndarray]) -> None:
-        """_pk -= sum c c^T over the packed upper triangle (c in storage order), one row at a time."""
-        pk = self._pk
-        st = _ROW_START
-        if len(cs) == 2:
-            c1, c2 = cs
-            for p in range(9):
-                t = c1[p:] * c1[p]
-                t += c2[p:] * c2[p]
-                pk[st[p]:st[p + 1]] -= t
-        else:
-            for c in cs:
-                for p in range(9):
-                    pk[st[p]:st[p + 1]] -= c[p:] * c[p]
+        """_pk -= sum c c^T over the packed upper triangle (c in storage order): the factors of
+        every entry gathered as (45, N) arrays, so a few large operations do it."""
+        t = None
+        for c in cs:
+            term = c.take(_PU, axis=0)
+            term *= c.take(_QU, axis=0)
+            if t is None:
+                t = term
+            else:
+                t += term
+        if t is not None:
+            self._pk -= t
 
     def _predict_fast(self, p, rs, block, sr, sl, ds, bb, dpsi, cs, dscs, dt_s, vr, vl, vg):
         """Rows R of F P into ``rs``, the R x R block of F P F^T + G V G^T into ``block`` (upper
