@@ -144,21 +144,29 @@ def bench_ikf_step(n_steps: int = 4000) -> dict[str, float | None | str]:
     return out
 
 
-def bench_batched(ns=(1, 10, 100, 1000), n_steps: int = 200) -> list[dict[str, float]]:
-    """Filter-steps per second of BatchedIKF (mode ogc, every update applied) for each N."""
+def bench_batched(ns=(1, 10, 100, 1000), n_steps: int = 200, repeats: int = 3) -> list[dict[str, float]]:
+    """Filter-steps per second of BatchedIKF (mode ogc, every update applied) for each N.
+
+    Each N runs ``repeats`` times from a fresh filter and reports the fastest run (as timeit does:
+    the other processes of a shared machine only ever slow a run down).
+    """
+    if repeats < 1:
+        raise ValueError("repeats must be >= 1")
     cfg = FilterConfig(mode="ogc")
     inputs = _inputs(n_steps)
     results = []
     for n in ns:
-        f = BatchedIKF(n, cfg)
         ones = np.ones(n)
         rows = [(ones * a[2], ones * a[3], ones * a[4], ones * a[5]) for a in inputs]
-        f.step(DT_S, *rows[0])  # warm-up (allocations)
-        t0 = time.perf_counter()
-        for dl, dr, dp, comp in rows:
-            f.step(DT_S, dl, dr, dp, comp)
-        elapsed = time.perf_counter() - t0
-        results.append({"n": n, "steps_per_s": n * n_steps / elapsed, "us_per_batch_step": elapsed / n_steps * 1e6})
+        best = float("inf")
+        for _ in range(repeats):
+            f = BatchedIKF(n, cfg)
+            f.step(DT_S, *rows[0])  # warm-up (allocations)
+            t0 = time.perf_counter()
+            for dl, dr, dp, comp in rows:
+                f.step(DT_S, dl, dr, dp, comp)
+            best = min(best, time.perf_counter() - t0)
+        results.append({"n": n, "steps_per_s": n * n_steps / best, "us_per_batch_step": best / n_steps * 1e6})
     return results
 
 
