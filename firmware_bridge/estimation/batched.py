@@ -438,14 +438,15 @@ class BatchedIKF:
             self._qdt_dt_s = dt_s
         pk[_PARAM_DIAG] += self._qdt
 
-        code_a = np.full(n, _OFF, dtype=np.int8)
+        code_a = np.full(n, _APPLIED if cfg.update_a_on and all_gyro else _OFF, dtype=np.int8)
         code_b = np.full(n, _OFF, dtype=np.int8)
         downdates: list[np.ndarray] = []
         c1 = None
         v_rejected = None
         # ---- update A ----
         if cfg.update_a_on:
-            code_a[:] = _APPLIED if all_gyro else np.where(gyro, _APPLIED, _SKIPPED)
+            if not all_gyro:
+                code_a[:] = np.where(gyro, _APPLIED, _SKIPPED)
             # model.h_update_a_entries: H1 in columns (3, 4, 5, 7, 8) at sR* = dS + dpsi*B/2, sL* = dS - dpsi*B/2
             d_over_b = ds / bb
             half_psi = 0.5 * dpsi
@@ -455,14 +456,15 @@ class BatchedIKF:
             np.divide(dpsi, bb, out=h[2])
             np.negative(dpsi, out=h[3])
             h[4] = -dt_s
-            still = (sr == 0.0) & (sl == 0.0)  # standstill: H1 = [0, ..., 0, -dt]
-            if still.any():
-                h[:4, still] = 0.0
+            if not (vr.all() or vl.all()):  # some wheel increment is zero: any standstill?
+                still = (sr == 0.0) & (sl == 0.0)  # standstill: H1 = [0, ..., 0, -dt]
+                if still.any():
+                    h[:4, still] = 0.0
             rows = self._param_rows
             np.take(pk, _PARAM_ROWS_SYM, axis=0, out=rows, mode="clip")  # P' rows 3, 4, 5, 7, 8
             u = np.einsum("cjn,cn->jn", rows.reshape(5, 9, n), h)  # P' h^T, storage order
             s = np.einsum("cn,cn->n", u[4:], h)
-            s += (self._k_e / (bb * bb)) * (np.abs(sr) + np.abs(sl))
+            s += (vr + vl) / (bb * bb)  # R1 (model.r_update_a)
             s += vg_step
             # u = P H^T + C: rows (0, 1, 2, 6) of the state/measurement noise correlation (model.py)
             wr = vr / bb
