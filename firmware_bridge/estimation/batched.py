@@ -22,15 +22,18 @@ One step, with ``F = I + E`` and E only in rows R::
 
     p    = _pk[_PIDX]                          (9, 9, N), the previous P, state order
     A_r  = P_r + sum_c E_rc P_c                rows r in R of F P (other rows are P's)
-    (F P F^T)_rj = A_rj + sum_d E_jd A_rd      j in R (+ G V G^T, symmetrised);  = A_rj for j not in R
+    (F P F^T)_rj = A_rj + sum_d E_jd A_rd      j in R (+ G V G^T; upper triangle stored);  = A_rj for j not in R
     update A:  u1 = P' h1^T + C,  s1 = h1 u1 + R1          (P' rows 3, 4, 5, 7, 8 from _pk)
     update B:  u2 = P1 e2 = P'[2] - c1 c1[2],  s2 = u2[2] + R2
     _pk -= c1 c1^T + c2 c2^T                   one rank-2 pass over the 45 entries, c = u / sqrt(s)
+                                               (factors gathered: c[_PU] * c[_QU])
 
 With the optimal gain the Joseph form equals ``P - u u^T / s`` (fast.py), and
 two sequential scalar updates are ``P - c1 c1^T - c2 c2^T`` with ``u2`` taken
 from the once-updated P; so the (45, N) array is rewritten once per step.
 Runs whose update is skipped or rejected get a zero update (``mask = 0``).
+The vectors u, c, K y and the nav states (``_nav``) are kept in the storage
+order too, so nothing is permuted per step.
 
 For the common step (every gyro increment present, heading from odometry) the
 rows of F P use F's factored form (model.py)::
