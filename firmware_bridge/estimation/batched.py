@@ -91,6 +91,14 @@ _ROW2 = _PIDX[2].copy()
 _PERM_IDX = np.array(_PERM, dtype=np.intp)
 
 
+def _as_vector(values, n: int) -> np.ndarray:
+    """``values`` (a scalar or N values) as a float (N,) array; an (N,) float64 array as is
+    (np.broadcast_to costs microseconds per call)."""
+    if type(values) is np.ndarray and values.dtype == np.float64 and values.shape == (n,):
+        return values
+    return np.broadcast_to(np.asarray(values, dtype=float), (n,))
+
+
 def _wrap(a: np.ndarray) -> np.ndarray:
     return (a + math.pi) % (2.0 * math.pi) - math.pi
 
@@ -139,7 +147,7 @@ class BatchedIKF:
         self.t_s = 0.0
         self._q_param = np.array(config.noise.parameter_rw_var_per_s())
         self._qdt_dt_s = math.nan
-        self._qdt = np.zeros((5, 1))
+        self._qdt = [0.0] * 5
         noise = config.noise
         self._arw_var = noise.gyro_arw_rad_per_rtsec ** 2
         self._k_e = noise.encoder_var_m2_per_m
@@ -372,8 +380,8 @@ class BatchedIKF:
         n = self.n
         cfg = self.config
         self.t_s = self.t_s + dt_s if t_s is None else float(t_s)
-        m_l = np.broadcast_to(np.asarray(d_left_m, dtype=float), (n,))
-        m_r = np.broadcast_to(np.asarray(d_right_m, dtype=float), (n,))
+        m_l = _as_vector(d_left_m, n)
+        m_r = _as_vector(d_right_m, n)
         if not (np.isfinite(m_l).all() and np.isfinite(m_r).all()):
             raise ValueError("encoder increments must be finite")
         if dpsi_rad is None:
@@ -381,7 +389,7 @@ class BatchedIKF:
             gyro = self._no
             all_gyro = any_gyro = False
         else:
-            dpsi_m = np.broadcast_to(np.asarray(dpsi_rad, dtype=float), (n,))
+            dpsi_m = _as_vector(dpsi_rad, n)
             gyro = np.isfinite(dpsi_m)
             all_gyro = bool(gyro.all())
             any_gyro = all_gyro or bool(gyro.any())
@@ -437,9 +445,10 @@ class BatchedIKF:
         # F P F^T differ by rounding only)
         np.take(self._w, _SRC_R, axis=0, out=pk[:_N_R_ENTRIES], mode="clip")
         if dt_s != self._qdt_dt_s:  # parameter random walks
-            self._qdt = (self._q_param * dt_s)[:, None]
+            self._qdt = (self._q_param * dt_s).tolist()
             self._qdt_dt_s = dt_s
-        pk[_PARAM_DIAG] += self._qdt
+        for k, q in zip(_PARAM_DIAG, self._qdt):  # parameter random walks (5 rows: cheaper than fancy +=)
+            pk[k] += q
 
         code_a = np.full(n, _APPLIED if cfg.update_a_on and all_gyro else _OFF, dtype=np.int8)
         code_b = np.full(n, _OFF, dtype=np.int8)
@@ -525,7 +534,7 @@ class BatchedIKF:
             comp = np.full(n, math.nan)
             have = np.zeros(n, dtype=bool)
         else:
-            comp = np.broadcast_to(np.asarray(compass_rad, dtype=float), (n,))
+            comp = _as_vector(compass_rad, n)
             have = np.isfinite(comp)
         all_have = bool(have.all())
         inflation = max(1.0, 2.0 * noise.compass_correlation_time_s / dt_s)
