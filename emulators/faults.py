@@ -426,7 +426,8 @@ def run_soak(duration_s: float, *, seed: int = 1, sample_every_s: float = 300.0,
             capture.attach_ticks(station)
         station.start_ticks_simulated()
         t0 = clock.now()
-        FaultCampaign(rig, clock, faults, t0_s=t0).start()
+        campaign = FaultCampaign(rig, clock, faults, t0_s=t0)
+        campaign.start()
         mission, k, next_sample = None, 0, t0
         while clock.now() < t0 + duration_s:
             if mission is None:
@@ -470,4 +471,4 @@ def run_soak(duration_s: float, *, seed: int = 1, sample_every_s: float = 300.0,
     rig.close()
     return {"duration_s": duration_s, "samples": samples, "counts": counts, "reader_errors": errors.n,
             "records": bad["records"], "non_spd": bad["cov"], "full_covariance_spd": full_p_ok,
-            "faults": len(faults)}
+            "faults": len(faults), "fault_log": [(n, w, t - t0) for n, w, t in campaign.log]}

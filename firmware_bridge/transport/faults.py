@@ -29,6 +29,7 @@ factory, so this module is usable without it.
 
 from __future__ import annotations
 
+import bisect
 import errno as _errno
 import math
 import os
@@ -84,6 +85,10 @@ class FaultSchedule:
     def __init__(self, clock: Any, windows: Iterable[FaultWindow] = (), *, seed: int = 0) -> None:
         self.clock = clock
         self.windows: list[FaultWindow] = sorted(windows, key=lambda w: w.start_s)
+        # time only moves forward: windows wait in _pending (by start), open ones sit in _open,
+        # ended ones are dropped from both, so a long campaign costs O(open windows) per call
+        self._pending: list[FaultWindow] = list(self.windows)
+        self._open: list[FaultWindow] = []
         self.rng = random.Random(seed)
         self.counts: Counter[str] = Counter()
         self.hits: Counter[FaultWindow] = Counter()  # per window
@@ -107,13 +112,20 @@ class FaultSchedule:
     def add(self, window: FaultWindow) -> None:
         self.windows.append(window)
         self.windows.sort(key=lambda w: w.start_s)
+        bisect.insort(self._pending, window, key=lambda w: w.start_s)
+
+    def _refresh(self, now: float) -> None:
+        pending = self._pending
+        while pending and pending[0].start_s <= now:
+            self._open.append(pending.pop(0))
+        if self._open:
+            self._open = [w for w in self._open if w.end_s > now]
 
     def active(self, kind: str, direction: str = "both") -> FaultWindow | None:
         """The first window of ``kind`` covering now in ``direction`` (no random draw)."""
         now = self.clock.now()
-        for w in self.windows:
-            if w.start_s > now:
-                break
+        self._refresh(now)
+        for w in self._open:
             if w.kind == kind and w.covers(now, direction):
                 return w
         return None
