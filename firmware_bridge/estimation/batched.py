@@ -151,7 +151,8 @@ class BatchedIKF:
         noise = config.noise
         self._arw_var = noise.gyro_arw_rad_per_rtsec ** 2
         self._k_e = noise.encoder_var_m2_per_m
-        self._no = np.zeros(n, dtype=bool)
+        self._no = np.zeros(n, dtype=bool)  # read-only masks
+        self._yes = np.ones(n, dtype=bool)
 
     # -- covariance access -------------------------------------------------------------------------
     @property
@@ -256,7 +257,6 @@ class BatchedIKF:
         b6 += mul(x[8], dt_s, out=t)
         # process noise: wheel noises into (0, 1, 2), gyro noise into theta_G (model.noise_entries):
         # G[0:2, R] = (c, s)/2 + (-k s, k c),  G[0:2, L] = (c, s)/2 - (-k s, k c),  k = dS / (2B)
-        k = 0.5 * ds * inv_b
         hcs = 0.5 * cs
         kw = self._kw
         mul(dd, 0.5 * inv_b, out=kw)  # (-k s, k c)
@@ -273,7 +273,6 @@ class BatchedIKF:
         q += mul(gv[1][:, None, :], g[1][None, :, :], out=t)
         block[:3, :3] += q
         block[3, 3] += vg
-        del k
         return g
 
     def _predict_generic(self, p, rs, block, gyro, gyro_heading, sr, sl, ds, bb, dpsi, ca, sa, dt_s, vr, vl, vg):
@@ -382,7 +381,9 @@ class BatchedIKF:
         self.t_s = self.t_s + dt_s if t_s is None else float(t_s)
         m_l = _as_vector(d_left_m, n)
         m_r = _as_vector(d_right_m, n)
-        if not (np.isfinite(m_l).all() and np.isfinite(m_r).all()):
+        # one sum is finite only if every term is (the exact check only when it is not)
+        if not math.isfinite(float(np.add.reduce(m_l)) + float(np.add.reduce(m_r))) and not (
+                np.isfinite(m_l).all() and np.isfinite(m_r).all()):
             raise ValueError("encoder increments must be finite")
         if dpsi_rad is None:
             dpsi_m = None
@@ -390,9 +391,13 @@ class BatchedIKF:
             all_gyro = any_gyro = False
         else:
             dpsi_m = _as_vector(dpsi_rad, n)
-            gyro = np.isfinite(dpsi_m)
-            all_gyro = bool(gyro.all())
-            any_gyro = all_gyro or bool(gyro.any())
+            if math.isfinite(float(np.add.reduce(dpsi_m))):  # every increment present (the usual case)
+                gyro = self._yes
+                all_gyro = any_gyro = True
+            else:
+                gyro = np.isfinite(dpsi_m)
+                all_gyro = bool(gyro.all())
+                any_gyro = all_gyro or bool(gyro.any())
         heading_from_gyro = cfg.mode == "gyro" and any_gyro
         gyro_heading = gyro if heading_from_gyro else self._no
 
