@@ -79,6 +79,8 @@ def export_csv(capture_path: str | os.PathLike[str], out_csv: str | os.PathLike[
         meta["compass_offset_deg"] = replay.compass.heading_offset_deg
     if result.first_tick_s is not None:
         meta["tick_t0_s"] = result.first_tick_s
+    if replay.gyro_bias_prior is not None:
+        meta["gyro_bias_sigma_rad_s"] = math.sqrt(replay.gyro_bias_prior[1])
     with open(out_csv, "w", encoding="utf-8", newline="\n") as fh:
         for k, v in meta.items():
             fh.write(f"# {k}={v!r}\n")

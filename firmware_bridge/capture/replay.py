@@ -326,6 +326,7 @@ class CaptureReplay:
                                         compass=self.compass_feed, limits=limits, link_state=self._link,
                                         on_record=self._out)
         self._forced_link: str | None = None
+        self.gyro_bias_prior: tuple[float, float] | None = None
         self.period_s = 1.0 / cfg.scheduler.rate_hz
         self.robot.start()
 
@@ -501,6 +502,13 @@ class CaptureReplay:
             offset = ev.get("compass_offset_deg")
             if self.compass is not None and isinstance(offset, int | float) and math.isfinite(offset):
                 self.compass._offset_deg = float(offset)  # what the standstill calibration set live
+            prior = ev.get("gyro_bias_prior")
+            if (isinstance(prior, list) and len(prior) == 2 and all(isinstance(v, int | float) for v in prior)
+                    and math.isfinite(prior[0]) and prior[1] > 0):
+                self.gyro_bias_prior = (float(prior[0]), float(prior[1]))
+                if self.bridge is not None:
+                    for f in self.bridge.filters.values():  # as the live standstill calibration did
+                        f.set_gyro_bias_prior(*self.gyro_bias_prior)
             if self.gyro_feed is not None:
                 self.gyro_feed.discard_before(self.clock.now())
             self.encoders.reset_reference()
@@ -671,6 +679,10 @@ def replay_sensor_log(path: str | Path, cfg: BridgeConfig, *, modes: list[str] |
     gyro = GyroFeed(GyroIntegrator(max_gap_s=cfg.gyro.stale_after_s))
     compass = CompassFeed()
     filters = {m: IndirectKalmanFilter(filter_config_from(cfg, m)) for m in (modes or [cfg.filter.mode])}
+    bias_sigma = meta.get("gyro_bias_sigma_rad_s")
+    if bias_sigma is not None and bias_sigma > 0:  # the gyro null was measured at standstill before the log
+        for f in filters.values():
+            f.set_gyro_bias_prior(0.0, float(bias_sigma) ** 2)
     limits = BridgeLimits(gyro_stale_after_s=cfg.gyro.stale_after_s, compass_stale_after_s=cfg.compass.stale_after_s)
 
     def out(rec: dict[str, Any]) -> None:

@@ -137,8 +137,10 @@ class CaptureSession:
             null_v = station.gyro_source.model.null_v
         config = _device_config(cfg)
         offset = station.compass.heading_offset_deg if station.compass is not None else None
+        prior = getattr(station, "gyro_bias_prior", None)
         self.event({"kind": "ticks", "clock_ns": self.clock.now_ns(), "null_v": null_v,
-                    "compass_offset_deg": offset, "config": config})
+                    "compass_offset_deg": offset, "config": config,
+                    "gyro_bias_prior": list(prior) if prior is not None else None})
         station.bridge.on_tick = self._on_tick
 
     def _on_tick(self, info: dict[str, Any]) -> None:

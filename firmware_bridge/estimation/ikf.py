@@ -293,6 +293,22 @@ class IndirectKalmanFilter:
                                                   compass_heading_rad)
         return self.result(t_s, {"A": upd_a, "B": upd_b}, {"A": nis_a, "B": nis_b})
 
+    def set_gyro_bias_prior(self, bias_rad_s: float, variance_rad2_s2: float) -> None:
+        """Restart the gyro-bias estimate from an independent measurement (the null at standstill).
+
+        The bias row and column of P are cleared (the old correlations belonged to the
+        old null) and the variance set: a principal-submatrix change that keeps P
+        positive definite.
+        """
+        if not (math.isfinite(bias_rad_s) and variance_rad2_s2 > 0.0):
+            raise ValueError(f"need a finite bias and a variance > 0, got {bias_rad_s!r}, {variance_rad2_s2!r}")
+        p = self.P.copy()
+        p[8, :] = 0.0
+        p[:, 8] = 0.0
+        p[8, 8] = variance_rad2_s2
+        self.P = p
+        self.nav.bias_g_rad_s = float(bias_rad_s)
+
     # -- reporting ---------------------------------------------------------------------------------
     def calibration(self) -> Calibration:
         """The current parameter estimates and their variances (for Calibration.save)."""

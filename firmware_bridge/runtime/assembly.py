@@ -44,7 +44,11 @@ from firmware_bridge.transport import open_can, open_i2c, open_stream, parse_url
 
 log = logging.getLogger(__name__)
 
-__all__ = ["Station", "build_station", "filter_config_from"]
+__all__ = ["Station", "build_station", "filter_config_from", "NULL_WANDER_RAD_S"]
+
+#: residual gyro-null uncertainty after a standstill calibration, beyond the mean's standard
+#: error (an assumption: about 0.002 deg/s of slow wander over a run; CRS03 bias stability is a documented gap)
+NULL_WANDER_RAD_S = 3.0e-5
 
 
 def filter_config_from(cfg: BridgeConfig, mode: str) -> FilterConfig:
@@ -87,6 +91,7 @@ class Station:
     _handles: list[Any] = field(default_factory=list)
     null_calibration: Any = None
     compass_auto_offset: bool = False
+    gyro_bias_prior: tuple[float, float] | None = None  # (bias rad/s, variance) set after the null calibration
 
     # -- simulated clock -------------------------------------------------------------
     def start_simulated(self) -> None:
@@ -154,6 +159,13 @@ class Station:
         if result.accepted:
             log.info("gyro null calibrated at standstill: %.4f V from %d samples (%.3f deg/s spread)",
                      result.null_v, result.n_samples, result.std_deg_s)
+            # what is left of the bias is the mean's standard error, with a floor for the null's
+            # slow wander (temperature) that a few seconds cannot see
+            stderr_rad_s = math.radians(result.std_deg_s) / math.sqrt(max(result.n_samples, 1))
+            var = stderr_rad_s ** 2 + NULL_WANDER_RAD_S ** 2
+            for f in self.filters.values():
+                f.set_gyro_bias_prior(0.0, var)
+            self.gyro_bias_prior = (0.0, var)
         else:
             log.warning("gyro null calibration rejected: %s", result.reason)
         if self.gyro_feed is not None:
