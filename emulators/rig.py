@@ -47,6 +47,8 @@ class RigOptions:
     gyro_internal_rate_hz: float = 200.0
     can_rate_hz: float = 100.0
     can_enabled: bool = True
+    gyropac_enabled: bool = True  # the Pioneer's own A/D samples the gyro for its GYROpac packets
+    control_period_s: float = 0.01  # the emulated motor controller's loop
     systematic: SystematicErrors | None = None  # overrides `errors`
     world_overrides: dict[str, Any] = field(default_factory=dict)
 
@@ -127,10 +129,11 @@ class EmulatedRig:
         self.can_channel = f"emu-gyro-{uuid.uuid4().hex[:8]}"
         self.can_node = CanAdcNode(clock, self.gyro.voltage, channel=self.can_channel,
                                    rate_hz=o.can_rate_hz) if o.can_enabled else None
-        self.pioneer = PioneerEmulator(clock, None, self.world, gyro_source=self._gyropac_samples)
+        self.pioneer = PioneerEmulator(clock, None, self.world, gyro_source=self._gyropac_samples,
+                                      control_period_s=o.control_period_s)
         self._pipes: list[StreamPair] = []
         self._gyropac_buffer: list[tuple[int, int]] = []
-        self._gyropac_timer = clock.call_every(0.025, self._sample_gyropac)
+        self._gyropac_timer = clock.call_every(0.025, self._sample_gyropac) if o.gyropac_enabled else None
         self.closed = False
 
     # -- GYROpac: the Pioneer's own 10-bit A/D samples the same gyro at 40 Hz -------------
@@ -185,7 +188,8 @@ class EmulatedRig:
         if self.closed:
             return
         self.closed = True
-        self._gyropac_timer.cancel()
+        if self._gyropac_timer is not None:
+            self._gyropac_timer.cancel()
         for part in (self.can_node, self.gyro, self.compass, self.adc, self.pioneer, self.world):
             close = getattr(part, "close", None)
             if close is not None:

@@ -110,8 +110,11 @@ def run_daemon(cfg: BridgeConfig, *, duration_s: float | None = None, out: str |
     if any(parse_url(u).scheme == "emu" for u in urls):
         plugin = load_plugin("emu")
         e = cfg.emulation
+        # in real time only what this config reads is emulated, at a 20 ms controller loop (CPU)
         rig = plugin.build_rig(clock, plugin.RigOptions(seed=e.seed, errors=e.errors,
-                                                        can_enabled=cfg.gyro.source == "can-adc"))
+                                                        can_enabled=cfg.gyro.source == "can-adc",
+                                                        gyropac_enabled=cfg.gyro.source == "gyropac",
+                                                        control_period_s=0.02))
         log.info("emulated hardware: route %s, seed %d, errors %s", e.route, e.seed, e.errors)
     calibration = None
     cal_path = cfg.calibration.file
