@@ -42,8 +42,8 @@ def _inputs(n_steps: int, seed: int = 1) -> list[tuple[float, float, float, floa
         sr = (v + w * 0.357 / 2) * DT_S
         sl = (v - w * 0.357 / 2) * DT_S
         theta += w * DT_S
-        dr = 1.002 * sr + rng.normal(0, 1e-4)
-        dl = 0.998 * sl + rng.normal(0, 1e-4)
+        dr = 1.002 * sr + rng.normal(0, 3e-5)  # within the default encoder noise (1e-6 m^2 per m)
+        dl = 0.998 * sl + rng.normal(0, 3e-5)
         dpsi = 1.003 * w * DT_S + 0.001 * DT_S + rng.normal(0, 2e-4)
         comp = wrap_angle(theta + rng.normal(0, 0.02))
         out.append((k * DT_S, DT_S, float(dl), float(dr), float(dpsi), float(comp)))
@@ -92,6 +92,9 @@ class _FilterPyIKF:
             kf.M = m
             kf.update_correlated(np.array([[z]]), R=np.array([[r]]), H=h)
             self._feedback()
+        else:  # a rejected update A: the heading follows the gyro over the interval (as the project does)
+            self.nav.theta_rad -= z
+            kf.P[2, 2] += noise.gyro_arw_rad_per_rtsec ** 2 * dt_s
         # update B
         h2 = model.h_update_b().reshape(1, 9)
         y = wrap_angle(self.nav.theta_rad - compass_rad)
