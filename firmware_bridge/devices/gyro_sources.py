@@ -97,6 +97,8 @@ class _SampleQueue:
         self._max_queue = max_queue
         self._listeners: list[Listener] = []
         self.last_sample: GyroSample | None = None
+        #: keep samples for poll(); a consumer that takes them through listeners turns this off
+        self.queue_enabled = True
 
     def add_listener(self, listener: Listener) -> None:
         self._listeners.append(listener)
@@ -108,10 +110,11 @@ class _SampleQueue:
                             source=self.name, saturated=saturated or reading.saturated,
                             temperature_c=temperature_c)
         with self.condition:
-            if len(self._queue) >= self._max_queue:
-                self._queue.popleft()
-                self.stats.queue_overflows += 1
-            self._queue.append(sample)
+            if self.queue_enabled:
+                if len(self._queue) >= self._max_queue:
+                    self._queue.popleft()
+                    self.stats.queue_overflows += 1
+                self._queue.append(sample)
             self.stats.samples += 1
             self.stats.saturated += sample.saturated
             self.last_sample = sample

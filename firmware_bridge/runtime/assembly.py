@@ -355,6 +355,7 @@ def build_station(cfg: BridgeConfig, clock: Any, *, modes: list[str] | None = No
                                            stale_after_s=max(cfg.gyro.stale_after_s, 0.35))
             robot.add_listener(gyro_source.listener)
         gyro_source.add_listener(gyro_feed.push)
+        gyro_source.queue_enabled = False  # the feed takes every sample; nobody polls the queue
         closers.append(gyro_source.close)
 
     # -- filters, bridge, scheduler ---------------------------------------------------------
