@@ -108,33 +108,46 @@ def _max_normalised_diff(p_a: np.ndarray, p_b: np.ndarray) -> float:
     return float((np.abs(p_a - p_b) / np.outer(d, d)).max())
 
 
-def bench_ikf_step(n_steps: int = 4000) -> dict[str, float | None | str]:
-    """Microseconds per ogc step: project vs FilterPy, on identical inputs (checked to 1e-12)."""
+def bench_ikf_step(n_steps: int = 4000, repeats: int = 3) -> dict[str, float | None | str]:
+    """Microseconds per ogc step: project vs FilterPy, on identical inputs (checked to 1e-12).
+
+    The two implementations run alternately ``repeats`` times from fresh filters and each
+    reports its fastest run (as timeit does: other processes only ever slow a run down).
+    """
     if n_steps < 10:
         raise ValueError("n_steps must be >= 10")
+    if repeats < 1:
+        raise ValueError("repeats must be >= 1")
     cfg = FilterConfig(mode="ogc")
     inputs = _inputs(n_steps)
-    ours = IndirectKalmanFilter(cfg)
-    t0 = time.perf_counter()
-    for args in inputs:
-        ours.advance(*args)
-    project_us = (time.perf_counter() - t0) / n_steps * 1e6
-    with_result = IndirectKalmanFilter(cfg)
-    t0 = time.perf_counter()
-    for args in inputs:
-        with_result.step(*args)
-    project_step_us = (time.perf_counter() - t0) / n_steps * 1e6
+
+    def timed(make, call) -> tuple[float, object]:
+        f = make()
+        t0 = time.perf_counter()
+        for args in inputs:
+            call(f, args)
+        return (time.perf_counter() - t0) / n_steps * 1e6, f
+
+    try:
+        _FilterPyIKF(cfg)
+        have_filterpy = True
+    except ImportError:
+        have_filterpy = False
+    project_us = project_step_us = filterpy_us = float("inf")
+    ours = theirs = None
+    for _ in range(repeats):
+        us, ours = timed(lambda: IndirectKalmanFilter(cfg), lambda f, a: f.advance(*a))
+        project_us = min(project_us, us)
+        us, _f = timed(lambda: IndirectKalmanFilter(cfg), lambda f, a: f.step(*a))
+        project_step_us = min(project_step_us, us)
+        if have_filterpy:
+            us, theirs = timed(lambda: _FilterPyIKF(cfg), lambda f, a: f.step(*a))
+            filterpy_us = min(filterpy_us, us)
     out: dict[str, float | None | str] = {"project_us": project_us, "project_step_with_result_us": project_step_us,
                                           "filterpy_us": None, "ratio": None, "max_diff": None, "note": ""}
-    try:
-        theirs = _FilterPyIKF(cfg)
-    except ImportError:
+    if not have_filterpy:
         out["note"] = "filterpy is not installed (pip install -e '.[test]'): FilterPy figures skipped"
         return out
-    t0 = time.perf_counter()
-    for args in inputs:
-        theirs.step(*args)
-    filterpy_us = (time.perf_counter() - t0) / n_steps * 1e6
     a, b = ours.nav, theirs.nav
     diffs = [abs(getattr(a, f) - getattr(b, f)) for f in ("x_m", "y_m", "theta_rad", "theta_gyro_rad", "eps_r",
                                                             "eps_l", "b_m", "eps_g", "bias_g_rad_s")]
