@@ -129,12 +129,21 @@ def test_ogc_final_pose_nees_inside_the_95_percent_band(campaign):
 
 @pytest.mark.parametrize("mode", ["odometry", "gyro", "og"])
 def test_other_modes_are_not_overconfident(campaign, mode):
-    """Measured: og ~2.1 and gyro ~1.1 sit *below* the band (conservative): the filter's gyro-bias prior
-    is Table 1's 2.1e-3 rad/s although the station measured the null at standstill (a residual of
-    ~4e-4 rad/s); odometry ~3.2 is inside. None is above it."""
+    """At the end of the route, measured (seeds 1-50): odometry 3.18 inside the band; og 2.33 and gyro
+    2.16 just *below* it (conservative). The route is closed: errors that close with it (a rectangle
+    scaled by a common-mode encoder error still ends at its start) count in P but not in the final
+    error. None is above the band; halfway round every mode is inside (next test)."""
     lo, hi = chi2_mean_bounds(3, N_RUNS)
     nees = np.array([r.metrics[mode]["nees"] for r in campaign["results"]])
     assert 0.5 < nees.mean() <= hi, f"{mode}: average NEES {nees.mean():.2f} above {hi:.2f}"
+
+
+@pytest.mark.parametrize("mode", ["odometry", "gyro", "og", "ogc"])
+def test_pose_nees_halfway_round_is_inside_the_band(campaign, mode):
+    """Measured (seeds 1-50): odometry 2.72, gyro 2.43, og 2.51, ogc 2.43 in [2.36, 3.72]."""
+    lo, hi = chi2_mean_bounds(3, N_RUNS)
+    nees = np.array([r.metrics[mode]["nees_mid"] for r in campaign["results"]])
+    assert lo <= nees.mean() <= hi, f"{mode}: mid-route NEES {nees.mean():.2f} outside [{lo:.2f}, {hi:.2f}]"
 
 
 def _combination(campaign: dict[str, Any], mode: str, a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

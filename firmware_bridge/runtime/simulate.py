@@ -88,6 +88,14 @@ def _wrap(a: np.ndarray | float) -> Any:
     return (np.asarray(a) + math.pi) % (2 * math.pi) - math.pi
 
 
+def _pose_nees(e: np.ndarray, cov: Any) -> float:
+    """e^T P^-1 e for a pose error (x, y, theta) and its 3x3 covariance."""
+    try:
+        return float(e @ np.linalg.solve(np.array(cov), e))
+    except np.linalg.LinAlgError:
+        return math.inf
+
+
 def simulate_run(spec: RunSpec, *, on_record: Callable[[dict[str, Any]], None] | None = None) -> RunResult:
     """One lockstep run of the whole stack on one route and seed."""
     cfg = spec.config or default_config()
@@ -160,11 +168,11 @@ def simulate_run(spec: RunSpec, *, on_record: Callable[[dict[str, Any]], None] |
         true_th = np.interp(t, tt, tth)
         dth = _wrap(th - true_th)
         e = np.array([x[-1] - true_x[-1], y[-1] - true_y[-1], dth[-1]])
-        cov = np.array(recs[-1][4])
-        try:
-            nees = float(e @ np.linalg.solve(cov, e))
-        except np.linalg.LinAlgError:
-            nees = math.inf
+        nees = _pose_nees(e, recs[-1][4])
+        # a closed route hides errors that close with it (a scaled rectangle still ends at its start):
+        # the pose NEES halfway round is the other check
+        k = len(recs) // 2
+        nees_mid = _pose_nees(np.array([x[k] - true_x[k], y[k] - true_y[k], dth[k]]), recs[k][4])
         calib, sigma = recs[-1][5], recs[-1][6]
         metrics[mode] = {
             "final_error_m": float(math.hypot(e[0], e[1])),
@@ -172,6 +180,7 @@ def simulate_run(spec: RunSpec, *, on_record: Callable[[dict[str, Any]], None] |
             "final_heading_error_deg": float(math.degrees(e[2])),
             "heading_rmse_deg": float(math.degrees(math.sqrt(float(np.mean(dth ** 2))))),
             "nees": nees,
+            "nees_mid": nees_mid,
             "calibration": {k: {"estimate": calib[k], "sigma": sigma[k], "truth": truth_cal[k]}
                             for k in CALIBRATION_NAMES},
         }
@@ -230,11 +239,14 @@ def summarize(results: Sequence[RunResult]) -> dict[str, Any]:
         fe = [m["final_error_m"] for m in ms]
         hr = [m["heading_rmse_deg"] for m in ms]
         nees = [m["nees"] for m in ms]
+        nees_mid = [m.get("nees_mid", math.nan) for m in ms]
         entry: dict[str, Any] = {
             "final_error_m": {"median": _pct(fe, 50), "p90": _pct(fe, 90), "mean": float(np.nanmean(fe))},
             "heading_rmse_deg": {"median": _pct(hr, 50), "p90": _pct(hr, 90)},
             "nees": {"mean": float(np.mean(nees)), "bounds": [lo, hi],
-                     "inside": bool(lo <= float(np.mean(nees)) <= hi)},
+                     "inside": bool(lo <= float(np.mean(nees)) <= hi),
+                     "mid_route_mean": float(np.mean(nees_mid)),
+                     "mid_route_inside": bool(lo <= float(np.mean(nees_mid)) <= hi)},
             "calibration": {},
         }
         for k in CALIBRATION_NAMES:
