@@ -22,7 +22,7 @@ from collections.abc import Callable
 from typing import Any, Protocol, Self, TypeVar, runtime_checkable
 
 from firmware_bridge.errors import TransportClosed, TransportError, UnknownBackend, translate_bus_errno
-from firmware_bridge.transport.registry import TransportUrl
+from firmware_bridge.transport.registry import TransportUrl, parse_bool_option
 
 __all__ = ["I2cBus", "Smbus2Bus", "open_smbus", "bus_path", "i2c_read_msg", "i2c_write_msg"]
 
@@ -150,16 +150,6 @@ class Smbus2Bus:
         return f"Smbus2Bus({self.port!r}{', closed' if self._closed else ''})"
 
 
-def _parse_bool(name: str, value: Any) -> bool:
-    if isinstance(value, bool):
-        return value
-    text = str(value).strip().lower()
-    if text in ("1", "true", "yes", "on"):
-        return True
-    if text in ("0", "false", "no", "off"):
-        return False
-    raise UnknownBackend(f"option {name}={value!r} is not a boolean (use 1/0, true/false)")
-
 
 def open_smbus(parsed_url: TransportUrl, **opts: Any) -> Smbus2Bus:
     """Open ``i2c:1`` / ``i2c:/dev/i2c-1``. Options: ``force`` (from the URL query or keyword)."""
@@ -177,4 +167,4 @@ def open_smbus(parsed_url: TransportUrl, **opts: Any) -> Smbus2Bus:
     else:
         raise UnknownBackend(f"i2c target {target!r} is neither a bus number (i2c:1) nor a path "
                              "(i2c:/dev/i2c-1)", port=parsed_url.raw)
-    return Smbus2Bus(bus, force=_parse_bool("force", options.get("force", False)))
+    return Smbus2Bus(bus, force=parse_bool_option("force", options.get("force", False)))

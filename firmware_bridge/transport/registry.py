@@ -25,11 +25,12 @@ import importlib
 from dataclasses import dataclass, field
 from importlib import metadata
 from types import ModuleType
+from typing import Any
 from urllib.parse import parse_qsl, urlsplit
 
 from firmware_bridge.errors import UnknownBackend
 
-__all__ = ["TransportUrl", "parse_url", "BYTE_STREAM_BACKENDS", "load_plugin", "plugin_names"]
+__all__ = ["TransportUrl", "parse_url", "parse_bool_option", "BYTE_STREAM_BACKENDS", "load_plugin", "plugin_names"]
 
 ENTRY_POINT_GROUP = "firmware_bridge.backends"
 
@@ -81,6 +82,18 @@ def parse_url(url: str) -> TransportUrl:
         return TransportUrl(url, scheme, target, dict(parse_qsl(parts.query)))
     target, _, query = rest.partition("?")
     return TransportUrl(url, scheme, target, dict(parse_qsl(query)))
+
+
+def parse_bool_option(name: str, value: Any) -> bool:
+    """A URL or keyword option that is a boolean: ``1/0``, ``true/false``, ``yes/no``, ``on/off``."""
+    if isinstance(value, bool):
+        return value
+    text = str(value).strip().lower()
+    if text in ("1", "true", "yes", "on"):
+        return True
+    if text in ("0", "false", "no", "off"):
+        return False
+    raise UnknownBackend(f"option {name}={value!r} is not a boolean (use 1/0, true/false)")
 
 
 def plugin_names() -> list[str]:

@@ -25,7 +25,7 @@ from firmware_bridge.errors import (
     UnknownBackend,
 )
 from firmware_bridge.transport.base import ByteStream
-from firmware_bridge.transport.registry import TransportUrl
+from firmware_bridge.transport.registry import TransportUrl, parse_bool_option
 
 __all__ = ["open_serial", "SerialStream", "VALID_OPTIONS"]
 
@@ -35,16 +35,6 @@ VALID_OPTIONS = ("baud", "baudrate", "timeout", "write_timeout", "bytesize", "pa
 _PYSERIAL_URL_SCHEMES = ("socket", "rfc2217", "loop", "spy")
 _BOOL_OPTIONS = ("rtscts", "xonxoff", "exclusive")
 
-
-def _as_bool(name: str, value: Any) -> bool:
-    if isinstance(value, bool):
-        return value
-    text = str(value).strip().lower()
-    if text in ("1", "true", "yes", "on"):
-        return True
-    if text in ("0", "false", "no", "off"):
-        return False
-    raise UnknownBackend(f"option {name}={value!r} is not a boolean")
 
 
 def _settings(options: dict[str, Any], port: str) -> dict[str, Any]:
@@ -64,7 +54,7 @@ def _settings(options: dict[str, Any], port: str) -> dict[str, Any]:
             elif name == "parity":
                 out[name] = str(value).upper()[:1]
             else:
-                out[name] = _as_bool(name, value)
+                out[name] = parse_bool_option(name, value)
     except (TypeError, ValueError) as exc:
         raise UnknownBackend(f"bad serial option value: {exc}", port=port) from exc
     return out
