@@ -225,10 +225,7 @@ def _drive(faults: list[Fault], *, seed: int, route: str, laps: int, cfg: Bridge
     logging.getLogger("firmware_bridge").addHandler(errors)
     station = build_station(cfg, clock, modes=[mode], rig=rig, on_record=keep, capture=taps)
     try:
-        station.start_readers_simulated()
-        station.robot.connect(timeout_s=15.0)
-        station.calibrate_gyro_null(cfg.gyro.null_calibration_s)
-        station.start_ticks_simulated()
+        station.start_simulated()
         campaign = FaultCampaign(rig, clock, faults, t0_s=clock.now(), schedules=schedules)
         campaign.start()
         mission = make_mission(route, laps=laps)
@@ -419,12 +416,7 @@ def run_soak(duration_s: float, *, seed: int = 1, sample_every_s: float = 300.0,
     station = build_station(cfg, clock, modes=["ogc"], rig=rig, on_record=keep, capture=taps)
     samples: list[dict[str, Any]] = []
     try:
-        station.start_readers_simulated()
-        station.robot.connect(timeout_s=15.0)
-        station.calibrate_gyro_null(cfg.gyro.null_calibration_s)
-        if capture is not None:
-            capture.attach_ticks(station)
-        station.start_ticks_simulated()
+        station.start_simulated(capture=capture)
         t0 = clock.now()
         campaign = FaultCampaign(rig, clock, faults, t0_s=t0)
         campaign.start()

@@ -30,10 +30,7 @@ def _station(fail_after_s=3.0, recover_n=5, seed=4):
     rig = build_rig(clock, RigOptions(seed=seed, errors="none", nonsystematic=False))
     records = []
     st = build_station(cfg, clock, rig=rig, on_record=records.append)
-    st.start_readers_simulated()
-    st.robot.connect(timeout_s=10)
-    st.calibrate_gyro_null(1.0)
-    st.start_ticks_simulated()
+    st.start_simulated(null_calibration_s=1.0, connect_timeout_s=10)
     st.robot.enable_motors(True)
     st.robot.vel(150)
     st.records = records

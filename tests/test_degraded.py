@@ -18,10 +18,7 @@ def station():
     rig = build_rig(clock, RigOptions(seed=3, errors="none", nonsystematic=False))
     records = []
     st = build_station(default_config(), clock, rig=rig, on_record=records.append)
-    st.start_readers_simulated()
-    st.robot.connect(timeout_s=10)
-    st.calibrate_gyro_null(1.0)
-    st.start_ticks_simulated()
+    st.start_simulated(null_calibration_s=1.0, connect_timeout_s=10)
     st.robot.enable_motors(True)
     st.robot.vel(200)
     st.records = records

@@ -68,10 +68,7 @@ def _station(cfg=None, seed=3, errors="none", **rig_kw):
     rig = build_rig(clock, RigOptions(seed=seed, errors=errors, nonsystematic=False, **rig_kw))
     records = []
     st = build_station(cfg or default_config(), clock, rig=rig, on_record=records.append)
-    st.start_readers_simulated()
-    st.robot.connect(timeout_s=10)
-    st.calibrate_gyro_null(st.config.gyro.null_calibration_s)
-    st.start_ticks_simulated()
+    st.start_simulated(connect_timeout_s=10)
     st.records = records
     return st
 

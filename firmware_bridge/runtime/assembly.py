@@ -94,12 +94,18 @@ class Station:
     gyro_bias_prior: tuple[float, float] | None = None  # (bias rad/s, variance) set after the null calibration
 
     # -- simulated clock -------------------------------------------------------------
-    def start_simulated(self) -> None:
-        """Schedule the readers and the ticks as clock events (lockstep)."""
-        self.robot.start()
-        for r in self.readers:
-            self._handles.append(self.clock.call_every(r.period_s, _guarded(r)))
-        self.scheduler.attach_simulated(self.clock)
+    def start_simulated(self, *, null_calibration_s: float | None = None, capture: Any = None,
+                        connect_timeout_s: float = 15.0) -> None:
+        """The lockstep start-up: readers as clock events, connect to the robot, the standstill
+        calibration (``null_calibration_s``, default the config's), then record ticks to
+        ``capture`` if given, and start the ticks. HandshakeError if the robot never answers."""
+        self.start_readers_simulated()
+        self.robot.connect(timeout_s=connect_timeout_s)
+        self.calibrate_gyro_null(self.config.gyro.null_calibration_s if null_calibration_s is None
+                                 else null_calibration_s)
+        if capture is not None:
+            capture.attach_ticks(self)
+        self.start_ticks_simulated()
 
     def start_readers_simulated(self) -> None:
         """Only the device readers (before the ticks start, e.g. for the gyro null calibration)."""

@@ -121,12 +121,7 @@ def simulate_run(spec: RunSpec, *, on_record: Callable[[dict[str, Any]], None] |
         capture = CaptureSession(spec.capture_path, clock=clock, threaded=False, config=cfg)
     station = build_station(cfg, clock, modes=list(spec.modes), rig=rig, on_record=keep, capture=capture)
     try:
-        station.start_readers_simulated()
-        station.robot.connect(timeout_s=15.0)
-        station.calibrate_gyro_null(cfg.gyro.null_calibration_s)
-        if capture is not None:
-            capture.attach_ticks(station)
-        station.start_ticks_simulated()
+        station.start_simulated(capture=capture)
         mission = make_mission(spec.route, laps=spec.laps) if spec.route != "idle" else make_mission("idle")
         mission.start(station.robot, clock.now())
         t_end = clock.now() + MAX_ROUTE_S
