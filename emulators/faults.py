@@ -372,8 +372,17 @@ def _queue_sizes(station: Any, rig: EmulatedRig) -> dict[str, int]:
 
 def run_soak(duration_s: float, *, seed: int = 1, sample_every_s: float = 300.0, fault_gap_s: float = 240.0,
              capture_path: str | None = None, config: BridgeConfig | None = None,
-             progress: Callable[[float], None] | None = None) -> dict[str, Any]:
+             progress: Callable[[float], None] | None = None,
+             sensor_faults: tuple[str, ...] | list[str] | None = None, transport_faults: bool = True,
+             rig_options: RigOptions | None = None,
+             setup: Callable[[Any, EmulatedRig], None] | None = None) -> dict[str, Any]:
     """A long lockstep run: random drives and pauses, sensor and transport faults sprinkled at random.
+
+    ``sensor_faults`` names the sensor fault kinds drawn from (default: every one of
+    :data:`SENSOR_FAULTS` but ``encoders_frozen``; an empty list: none), ``transport_faults``
+    switches the random P2OS / I2C fault windows, ``rig_options`` replaces the rig's (seed
+    ``seed``, no CAN node), ``setup(station, rig)`` is called once the station is built (before
+    it starts: diagnostics hook into ``station.bridge`` there).
 
     Returns samples of (sim time, RSS bytes, queue lengths, position error, pose NEES),
     the counts, and the checks (no reader error, every covariance SPD).
@@ -383,12 +392,13 @@ def run_soak(duration_s: float, *, seed: int = 1, sample_every_s: float = 300.0,
     cfg = config or default_config()
     rng = _random.Random(seed)
     clock = SimClock()
-    rig = EmulatedRig(clock, RigOptions(seed=seed, can_enabled=False))
-    stream_faults = FaultSchedule.random(clock, seed=seed, start_s=30.0, end_s=duration_s,
+    rig = EmulatedRig(clock, rig_options or RigOptions(seed=seed, can_enabled=False))
+    t_end_faults = duration_s if transport_faults else 30.0  # an empty schedule
+    stream_faults = FaultSchedule.random(clock, seed=seed, start_s=30.0, end_s=t_end_faults,
                                          kinds=("corrupt", "drop", "split", "duplicate", "truncate"),
                                          mean_gap_s=fault_gap_s, mean_duration_s=2.0, probability=0.2,
                                          direction="rx")
-    i2c_faults = FaultSchedule.random(clock, seed=seed + 7, start_s=30.0, end_s=duration_s,
+    i2c_faults = FaultSchedule.random(clock, seed=seed + 7, start_s=30.0, end_s=t_end_faults,
                                       kinds=("corrupt", "drop", "stall", "truncate"), mean_gap_s=fault_gap_s,
                                       mean_duration_s=2.0, probability=0.2, direction="rx")
     capture = None
@@ -397,9 +407,13 @@ def run_soak(duration_s: float, *, seed: int = 1, sample_every_s: float = 300.0,
 
         capture = CaptureSession(capture_path, clock=clock, threaded=False)
     taps = FaultTaps(stream=stream_faults, i2c=i2c_faults, inner=capture)
-    sensor_names = [n for n in SENSOR_FAULTS if n != "encoders_frozen"]
+    sensor_names = [n for n in SENSOR_FAULTS if n != "encoders_frozen"] if sensor_faults is None \
+        else list(sensor_faults)
+    for name in sensor_names:
+        if name not in SENSOR_FAULTS:
+            raise ValueError(f"unknown sensor fault {name!r}; valid: {', '.join(SENSOR_FAULTS)}")
     faults, t = [], 60.0
-    while t < duration_s - 60.0:
+    while sensor_names and t < duration_s - 60.0:
         faults.append(Fault(rng.choice(sensor_names), t, rng.uniform(0.5, 5.0)))
         t += rng.expovariate(1.0 / fault_gap_s) + 10.0
     bad = {"cov": 0, "records": 0}
@@ -414,6 +428,8 @@ def run_soak(duration_s: float, *, seed: int = 1, sample_every_s: float = 300.0,
     errors = _ErrorCounter()
     logging.getLogger("firmware_bridge").addHandler(errors)
     station = build_station(cfg, clock, modes=["ogc"], rig=rig, on_record=keep, capture=taps)
+    if setup is not None:
+        setup(station, rig)
     samples: list[dict[str, Any]] = []
     try:
         station.start_simulated(capture=capture)

@@ -26,7 +26,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from firmware_bridge.config import BridgeConfig
-from firmware_bridge.devices.crs03 import ADC10_5V, ADS1115_6V144, AdcSpec, Crs03Model
+from firmware_bridge.devices.crs03 import ADC10_5V, ADS1115_6V144, AdcSpec, Crs03Model, Crs03Reading
 from firmware_bridge.devices.gyro_integrator import GyroIntegrator
 from firmware_bridge.devices.pioneer import PioneerRobot
 from firmware_bridge.devices.robot_params import P2DX
@@ -44,7 +44,7 @@ from firmware_bridge.transport import open_can, open_i2c, open_stream, parse_url
 
 log = logging.getLogger(__name__)
 
-__all__ = ["Station", "build_station", "filter_config_from", "NULL_WANDER_RAD_S"]
+__all__ = ["Station", "build_station", "filter_config_from", "NULL_WANDER_RAD_S", "RailCheckedCrs03Model"]
 
 #: residual gyro-null uncertainty after a standstill calibration, beyond the mean's standard
 #: error (an assumption: about 0.002 deg/s of slow wander over a run; CRS03 bias stability is a documented gap)
@@ -247,9 +247,44 @@ def _open_options(url: str, clock: Any, rig: Any) -> dict[str, Any]:
     return {"clock": clock, "rig": rig} if parse_url(url).scheme == "emu" else {}
 
 
+class RailCheckedCrs03Model(Crs03Model):
+    """The CRS03 model whose saturation check also looks at the output rails.
+
+    The gyro's output stops at a *voltage*: the datasheet null plus or minus
+    ``range_deg_s`` times the scale. :class:`Crs03Model` flags a sample whose rate,
+    measured from the *calibrated* null, is within one ADC code of the range; once
+    the standstill calibration has moved the null by more than one code (any gyro
+    bias above ~0.01 deg/s on the ADS1115), a pinned output converts to a rate just
+    below the range and passed as good: the filter then integrated 100 deg/s that
+    the robot never turned (the soak's 35-60 deg heading jumps). Here a sample is
+    also saturated when its voltage, measured from the datasheet null, is within
+    one code of a rail::
+
+        saturated = Crs03Model's check
+                    or |volts - datasheet_null_v| / scale >= range_deg_s - margin
+    """
+
+    def _at_rail(self, volts: float) -> bool:
+        return abs(volts - self.datasheet_null_v) / self.scale_v_per_deg_s >= \
+            self.range_deg_s - self.saturation_margin_deg_s
+
+    def rate_and_saturation(self, counts: int) -> tuple[float, bool]:
+        rate_rad_s, saturated = super().rate_and_saturation(counts)
+        return rate_rad_s, saturated or self._at_rail(self.counts_to_volts(counts))
+
+    def convert(self, counts: int) -> Crs03Reading:
+        reading = super().convert(counts)
+        if reading.saturated:
+            return reading
+        if self._at_rail(reading.volts):
+            return Crs03Reading(reading.rate_rad_s, reading.rate_deg_s, reading.volts, True)
+        return reading
+
+
 def _gyro_model(cfg: BridgeConfig, adc: AdcSpec, *, sign: int = 1) -> Crs03Model:
     g = cfg.gyro
-    return Crs03Model(adc, null_v=g.null_v, scale_v_per_deg_s=g.scale_v_per_deg_s, supply_v=g.supply_v, sign=sign)
+    return RailCheckedCrs03Model(adc, null_v=g.null_v, scale_v_per_deg_s=g.scale_v_per_deg_s, supply_v=g.supply_v,
+                                 sign=sign)
 
 
 def build_station(cfg: BridgeConfig, clock: Any, *, modes: list[str] | None = None, rig: Any = None,
