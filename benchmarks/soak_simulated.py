@@ -5,9 +5,11 @@
 Random drives and pauses (``random``/``idle`` missions), sensor faults from
 ``emulators.faults.SENSOR_FAULTS`` and P2OS / I2C transport faults at random
 times. Prints one line per sample (sim time, RSS, queue lengths, position error,
-pose NEES) and a summary: RSS growth after the first hour (the truth record fills
+pose and heading NEES) and a summary: RSS growth after the first hour (the truth record fills
 its fixed ring buffer during the first simulated hour), largest queue lengths,
-reader errors, covariance checks, and, with --capture, whether the file reads back.
+reader errors, covariance checks, the consistency verdict (mean sampled pose NEES,
+3 dof, and heading NEES, 1 dof, against chi-square bands: ``emulators.faults.consistency_summary``),
+and, with --capture, whether the file reads back.
 """
 
 from __future__ import annotations
@@ -35,16 +37,28 @@ def main() -> None:
     for s in result["samples"]:
         print(f"t={s['t_s'] / 3600:6.2f} h  rss={s['rss_bytes'] / 1e6:7.1f} MB  "
               f"err={s.get('error_m', float('nan')):6.3f} m  nees={s.get('nees', float('nan')):7.2f}  "
+              f"nees_heading={s.get('nees_heading', float('nan')):6.2f}  "
               f"queues={json.dumps(s['queues'])}")
     after_1h = [s["rss_bytes"] for s in result["samples"] if s["t_s"] >= 3600.0]
     growth = (after_1h[-1] - after_1h[0]) / 1e6 if len(after_1h) > 1 else float("nan")
     peaks = {k: max(s["queues"][k] for s in result["samples"]) for k in result["samples"][0]["queues"]}
-    nees = [s["nees"] for s in result["samples"] if "nees" in s]
     print(f"simulated {args.hours:g} h in {wall_s:.0f} s wall ({args.hours * 3600 / wall_s:.0f}x real time)")
     print(f"RSS growth after the first hour: {growth:.1f} MB; peak queue lengths: {json.dumps(peaks)}")
     print(f"records {result['records']}, non-SPD covariances {result['non_spd']}, "
           f"full covariance SPD at the end {result['full_covariance_spd']}, reader errors {result['reader_errors']}")
-    print(f"mean sampled pose NEES {sum(nees) / max(len(nees), 1):.2f} (3 dof), sensor faults {result['faults']}")
+    c = result["consistency"]
+    for name in ("pose", "heading"):
+        v = c[name]
+        if v["band_one_sample"] is None:
+            continue
+        print(f"mean sampled {name} NEES {v['mean']:.2f} ({v['dof']} dof, {c['n']} samples; median {v['median']:.2f}): "
+              f"one-sample 95% band [{v['band_one_sample'][0]:.2f}, {v['band_one_sample'][1]:.2f}] "
+              f"{'inside: consistent' if v['consistent'] else 'OUTSIDE: not consistent'}; "
+              f"band for {c['n']} independent samples [{v['band_independent'][0]:.2f}, {v['band_independent'][1]:.2f}] "
+              f"{'inside' if v['inside_independent'] else 'outside'}")
+    errs = [s["error_m"] for s in result["samples"] if "error_m" in s]
+    if errs:
+        print(f"position error: final {errs[-1]:.3f} m, max {max(errs):.3f} m; sensor faults {result['faults']}")
     print(f"counts: {json.dumps(result['counts'])}")
     if args.capture:
         from firmware_bridge.capture.reader import read_capture

@@ -45,7 +45,7 @@ from firmware_bridge.runtime.missions import make_mission
 from firmware_bridge.transport.faults import FaultSchedule, FaultTaps, FaultWindow
 
 __all__ = ["Fault", "SENSOR_FAULTS", "TRANSPORT_FAULTS", "STANDARD_CAMPAIGN", "FaultCampaign", "CampaignResult",
-           "run_campaign", "format_table", "run_soak"]
+           "run_campaign", "format_table", "run_soak", "consistency_summary"]
 
 Switch = Callable[[EmulatedRig], None]
 
@@ -370,6 +370,37 @@ def _queue_sizes(station: Any, rig: EmulatedRig) -> dict[str, int]:
     return out
 
 
+def consistency_summary(samples: list[dict[str, Any]]) -> dict[str, Any]:
+    """Mean sampled NEES of the pose (3 dof) and of the heading alone (1 dof), each against two bands.
+
+    ``band_independent``: the two-sided 95 % band of the mean of ``n`` independent
+    chi-square draws (:func:`~firmware_bridge.estimation.consistency.average_bounds`).
+    Samples of one run are not independent (nothing observes the position: its error
+    is a random walk correlated over many samples), so that band is too narrow for
+    one run; ``band_one_sample`` is the band of a single draw, which the mean of
+    ``n`` draws with any correlation between them stays inside at least as often
+    (the mean's spread lies between the two). ``consistent`` is judged on the latter.
+    Samples in the first second (the surveyed start: zero error, a tiny covariance) are left out.
+    """
+    from firmware_bridge.estimation.consistency import average_bounds
+
+    rows = [x for x in samples if "nees" in x and x["t_s"] >= 1.0]
+    out: dict[str, Any] = {"n": len(rows)}
+    for key, name, dof in (("nees", "pose", 3), ("nees_heading", "heading", 1)):
+        values = [x[key] for x in rows]
+        if not values:
+            out[name] = {"mean": math.nan, "dof": dof, "band_independent": None, "band_one_sample": None,
+                         "inside_independent": False, "consistent": False}
+            continue
+        mean = float(sum(values) / len(values))
+        lo_n, hi_n = average_bounds(dof, len(values))
+        lo_1, hi_1 = average_bounds(dof, 1)
+        out[name] = {"mean": mean, "median": float(np.median(values)), "dof": dof,
+                     "band_independent": [lo_n, hi_n], "band_one_sample": [lo_1, hi_1],
+                     "inside_independent": bool(lo_n <= mean <= hi_n), "consistent": bool(lo_1 <= mean <= hi_1)}
+    return out
+
+
 def run_soak(duration_s: float, *, seed: int = 1, sample_every_s: float = 300.0, fault_gap_s: float = 240.0,
              capture_path: str | None = None, config: BridgeConfig | None = None,
              progress: Callable[[float], None] | None = None,
@@ -385,7 +416,8 @@ def run_soak(duration_s: float, *, seed: int = 1, sample_every_s: float = 300.0,
     it starts: diagnostics hook into ``station.bridge`` there).
 
     Returns samples of (sim time, RSS bytes, queue lengths, position error, pose NEES),
-    the counts, and the checks (no reader error, every covariance SPD).
+    the counts, the checks (no reader error, every covariance SPD) and ``consistency``
+    (:func:`consistency_summary` of the samples: mean pose / heading NEES against chi-square bands).
     """
     import random as _random
 
@@ -448,9 +480,12 @@ def run_soak(duration_s: float, *, seed: int = 1, sample_every_s: float = 300.0,
                 mission = None
             if clock.now() >= next_sample:
                 next_sample += sample_every_s
-                rec = last.get("rec")
+                # the newest *fused* estimate, at its own time: a held record (no encoder packet this
+                # tick) repeats an older pose stamped with the tick's instant, and compared with the
+                # truth at that instant it showed the motion since (up to 30 deg while turning) as error
+                rec = station.bridge.last_records.get("ogc", last.get("rec"))
                 rig.world.sync()
-                truth = rig.world.truth.as_array()[-200:]  # the truth at the record's time, not now
+                truth = rig.world.truth.as_array()[-2000:]  # the truth at the record's time (100 s back), not now
                 if rec is not None:
                     x, y, th = (float(np.interp(rec["t"], truth[:, 0], truth[:, i])) for i in (1, 2, 3))
                 sample = {"t_s": clock.now() - t0, "rss_bytes": _rss_bytes(), "queues": _queue_sizes(station, rig)}
@@ -479,4 +514,5 @@ def run_soak(duration_s: float, *, seed: int = 1, sample_every_s: float = 300.0,
     rig.close()
     return {"duration_s": duration_s, "samples": samples, "counts": counts, "reader_errors": errors.n,
             "records": bad["records"], "non_spd": bad["cov"], "full_covariance_spd": full_p_ok,
-            "faults": len(faults), "fault_log": [(n, w, t - t0) for n, w, t in campaign.log]}
+            "faults": len(faults), "fault_log": [(n, w, t - t0) for n, w, t in campaign.log],
+            "consistency": consistency_summary(samples)}

@@ -47,7 +47,7 @@ from typing import Any
 
 import numpy as np
 
-from . import model
+from . import model, unobserved
 from .calibration import Calibration
 from .fast import Propagator, scalar_update
 from .nav import KIND_GYRO_HEADING, KIND_ODOMETRY, NavState, propagate, wrap_angle
@@ -165,6 +165,8 @@ class IndirectKalmanFilter:
         self._consistent_n = 0
         self._last_innovation = math.nan
         self.counts = {"A_applied": 0, "A_rejected": 0, "B_applied": 0, "B_rejected": 0, "B_resets": 0}
+        self.last_rejected_a_rad = math.nan  # the innovation of the newest rejected update A
+        self._last_rates = (0.0, 0.0)  # (speed m/s, yaw rate rad/s) of the newest increment (gap bounds)
 
     # -- feedback --------------------------------------------------------------------------
     def _feedback(self, dx: np.ndarray) -> None:
@@ -225,6 +227,7 @@ class IndirectKalmanFilter:
                     # over this interval (gyrodometry), and the heading carries the gyro increment's noise.
                     upd_a = "rejected"
                     self.counts["A_rejected"] += 1
+                    self.last_rejected_a_rad = y
                     self.nav.theta_rad -= y
                     self.P[2, 2] += noise.gyro_arw_rad_per_rtsec ** 2 * dt_s
         if self._b_on:
@@ -292,6 +295,40 @@ class IndirectKalmanFilter:
         upd_a, upd_b, nis_a, nis_b = self.advance(t_s, dt_s, d_left_m, d_right_m, dpsi_rad,
                                                   compass_heading_rad)
         return self.result(t_s, {"A": upd_a, "B": upd_b}, {"A": nis_a, "B": nis_b})
+
+    def step_accounted(self, t_s: float, dt_s: float, d_left_m: float, d_right_m: float,
+                       dpsi_rad: float | None, compass_heading_rad: float | None, *,
+                       gap_s: float = 0.0) -> StepResult:
+        """:meth:`step` plus the covariance of what was not observed (:mod:`.unobserved`).
+
+        ``gap_s``: seconds before this increment's start that no increment covers (the
+        encoder reference was reset): the pose block of the last increment's speed and
+        yaw rate over ``gap_s`` is added first. After a rejected update A the block of
+        its innovation is added. The equations of :meth:`step` (shared with the batched
+        filter) are unchanged; this is the bridge's entry point.
+        """
+        noise = self.config.noise
+        if gap_s > 0.0:
+            self.inflate_pose(unobserved.gap_inflation(gap_s, *self._last_rates))
+        upd_a, upd_b, nis_a, nis_b = self.advance(t_s, dt_s, d_left_m, d_right_m, dpsi_rad, compass_heading_rad)
+        if upd_a == "rejected":
+            self.inflate_pose(unobserved.rejected_a_inflation(self.last_rejected_a_rad, noise.bump_lever_arm_m))
+        b = self.config.wheelbase_nominal_m
+        self._last_rates = (0.5 * (d_left_m + d_right_m) / dt_s, (d_right_m - d_left_m) / (b * dt_s))
+        return self.result(t_s, {"A": upd_a, "B": upd_b}, {"A": nis_a, "B": nis_b})
+
+    def inflate_pose(self, block: Any) -> None:
+        """Add a symmetric positive semi-definite 3x3 block (x, y, theta) to the pose covariance.
+
+        For errors the model knows it did not propagate; P stays symmetric positive definite.
+        """
+        q = np.asarray(block, dtype=float)
+        if q.shape != (3, 3) or not np.all(np.isfinite(q)) or not np.array_equal(q, q.T) \
+                or np.linalg.eigvalsh(q).min() < -1e-15 * max(1.0, float(np.abs(q).max())):
+            raise ValueError(f"need a finite symmetric positive semi-definite 3x3 block, got {block!r}")
+        p = self.P.copy()
+        p[:3, :3] += q
+        self.P = p
 
     def set_gyro_bias_prior(self, bias_rad_s: float, variance_rad2_s2: float) -> None:
         """Restart the gyro-bias estimate from an independent measurement (the null at standstill).

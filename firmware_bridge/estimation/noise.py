@@ -72,6 +72,10 @@ class NoiseConfig:
     #    independent reading (first-order Gauss-Markov equivalence).
     compass_std_deg: float = 3.5
     compass_correlation_time_s: float = 3.0
+    # -- a bump (update A rejected) turns the robot about a contact point up to this far from the
+    #    centre: the centre moves by up to lever * heading kick (half the P2DX wheelbase: a wheel
+    #    catching an edge); see estimation/unobserved.py
+    bump_lever_arm_m: float = 0.357 / 2.0
     # -- random walks of the calibration parameters (std growth per sqrt(second))
     encoder_scale_rw_std_per_rtsec: float = 1.0e-6
     wheelbase_rw_std_m_per_rtsec: float = 1.0e-6

@@ -15,6 +15,10 @@ Degraded operation: when the gyro is stale or stuck, update A is skipped (``dpsi
 when the compass is stale or stuck, update B is skipped; when the encoders are
 stuck (:mod:`firmware_bridge.runtime.watchdogs`) the pose is held; when the robot link is lost no
 increments arrive, the pose is held and the record is marked ``valid: false``.
+The filters step through ``step_accounted``: an increment that starts after the
+previous one ended (the encoder reference was reset after a lost link: the
+motion in between is lost, counted in ``encoder_gaps``) and a rejected update A
+add to the pose covariance what they left unobserved (:mod:`firmware_bridge.estimation.unobserved`).
 Each change of a device's health is logged once and shown in :meth:`status`.
 """
 
@@ -110,8 +114,9 @@ class NavigationBridge:
         self.health = _Health()
         self.last_records: dict[str, dict[str, Any]] = {}
         self.counts = {"ticks": 0, "fused": 0, "held": 0, "long_intervals": 0, "gyro_incomplete": 0,
-                       "compass_stuck": 0, "encoders_stuck": 0}
+                       "compass_stuck": 0, "encoders_stuck": 0, "encoder_gaps": 0}
         self._last_t = clock.now()
+        self._last_fused_t1_s: float | None = None
         if gyro is None:
             self.health.state["gyro"] = "off"
         if compass is None:
@@ -170,8 +175,19 @@ class NavigationBridge:
         self._tick_info(tick, now, link, inc, dpsi, compass)
         self.counts["fused"] += 1
         link_ok = link == "connected"
+        # motion between the last fused increment and this one's start never reaches the filters
+        # (the encoder reference was reset after a lost link): they add its bound to P
+        last_t1 = self._last_fused_t1_s
+        gap_s = inc.t0_s - last_t1 if last_t1 is not None and inc.t0_s > last_t1 else 0.0
+        if gap_s > 0.0:
+            self.counts["encoder_gaps"] += 1
+        self._last_fused_t1_s = inc.t1_s
         for mode, f in self.filters.items():
-            result = f.step(inc.t1_s, dt, inc.d_left_m, inc.d_right_m, dpsi, heading)
+            step = getattr(f, "step_accounted", None)
+            if step is not None:
+                result = step(inc.t1_s, dt, inc.d_left_m, inc.d_right_m, dpsi, heading, gap_s=gap_s)
+            else:  # a filter without the accounting (duck-typed): the plain step
+                result = f.step(inc.t1_s, dt, inc.d_left_m, inc.d_right_m, dpsi, heading)
             rec = record_from_result(result, tick=tick.index, mode=mode, link=link, health=self.health.state,
                                      valid=link_ok)
             self._out(mode, rec)

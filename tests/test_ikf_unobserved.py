@@ -1,0 +1,128 @@
+"""What the filter knows it did not observe: rejected update A, encoder gaps; the gyro's rail check."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from firmware_bridge.devices.crs03 import ADS1115_6V144, Crs03Model
+from firmware_bridge.estimation.ikf import FilterConfig, IndirectKalmanFilter
+from firmware_bridge.estimation.unobserved import gap_inflation, rejected_a_inflation
+from firmware_bridge.runtime.assembly import RailCheckedCrs03Model
+
+DT = 0.1
+B = 0.357
+
+
+def _straight(f, n: int, *, speed_m_s: float = 0.2, step=None) -> None:
+    d = speed_m_s * DT
+    for k in range(n):
+        (step or f.step_accounted)(k * DT, DT, d, d, 0.0, None)
+
+
+def test_rejected_a_block_by_hand():
+    # y = 0.1 rad about a 0.2 m lever: position (0.02 m)^2 per axis, heading (0.1 rad)^2
+    q = np.array(rejected_a_inflation(0.1, 0.2))
+    assert q == pytest.approx(np.diag([4e-4, 4e-4, 1e-2]), abs=1e-15)
+    assert np.array(rejected_a_inflation(-0.1, 0.2)) == pytest.approx(q)
+
+
+def test_gap_block_by_hand():
+    # 2 s at 0.3 m/s and 0.1 rad/s: (0.6 m)^2 per axis, (0.2 rad)^2
+    assert np.array(gap_inflation(2.0, 0.3, -0.1)) == pytest.approx(np.diag([0.36, 0.36, 0.04]), abs=1e-15)
+    assert np.array(gap_inflation(0.0, 0.3, 0.1)) == pytest.approx(np.zeros((3, 3)))
+
+
+@pytest.mark.parametrize("args", [(math.nan, 0.2), (0.1, -1.0), (0.1, math.inf)])
+def test_rejected_a_block_refuses_bad_numbers(args):
+    with pytest.raises(ValueError):
+        rejected_a_inflation(*args)
+
+
+@pytest.mark.parametrize("args", [(-1.0, 0.2, 0.0), (math.nan, 0.2, 0.0), (1.0, math.inf, 0.0)])
+def test_gap_block_refuses_bad_numbers(args):
+    with pytest.raises(ValueError):
+        gap_inflation(*args)
+
+
+def test_inflate_pose_adds_the_block_and_refuses_non_psd():
+    f = IndirectKalmanFilter(FilterConfig(mode="ogc"))
+    before = f.P.copy()
+    q = np.array([[0.01, 0.002, 0.0], [0.002, 0.02, 0.0], [0.0, 0.0, 0.003]])
+    f.inflate_pose(q)
+    assert f.P[:3, :3] - before[:3, :3] == pytest.approx(q, abs=1e-15)
+    assert np.array_equal(f.P[3:, :], before[3:, :]) and np.array_equal(f.P[:, 3:], before[:, 3:])
+    for bad in (np.diag([1.0, -1.0, 1.0]), np.array([[1.0, 0.5, 0], [0.0, 1.0, 0], [0, 0, 1.0]]), np.eye(2),
+                np.diag([1.0, math.nan, 1.0])):
+        with pytest.raises(ValueError):
+            f.inflate_pose(bad)
+
+
+def test_step_accounted_is_step_when_nothing_was_missed():
+    rng = np.random.default_rng(3)
+    # same inputs through both entry points, every update applied: identical state and covariance
+    a = IndirectKalmanFilter(FilterConfig(mode="ogc"))
+    b = IndirectKalmanFilter(FilterConfig(mode="ogc"))
+    for k in range(300):
+        dl, dr = 0.02 + 1e-4 * rng.standard_normal(2)
+        dpsi = (dr - dl) / B + 1e-4 * rng.standard_normal()
+        comp = 0.01 * rng.standard_normal()
+        ra = a.step(k * DT, DT, dl, dr, dpsi, comp)
+        rb = b.step_accounted(k * DT, DT, dl, dr, dpsi, comp)
+        assert ra.updates["A"] != "rejected"
+        assert ra == rb
+    assert np.array_equal(a.P, b.P)
+
+
+def test_a_gyro_fault_followed_through_a_rejected_update_stays_covered():
+    # The encoders are right (the robot drives straight), the gyro reports a 10 deg turn in one tick
+    # (a fault the health checks did not catch yet). The filter follows the gyro (a bump would look the
+    # same); the heading error it takes on must be inside its covariance: NEES_theta <= 1.
+    f = IndirectKalmanFilter(FilterConfig(mode="og"))
+    _straight(f, 50)
+    kick = math.radians(10.0)
+    res = f.step_accounted(5.0, DT, 0.02, 0.02, kick, None)
+    assert res.updates["A"] == "rejected"
+    error = res.theta_rad - 0.0  # truth: still heading 0
+    assert abs(error) == pytest.approx(kick, rel=0.05)
+    assert error ** 2 / res.cov_pose[2][2] <= 1.0
+    # the plain step takes the same heading on but keeps the covariance of the gyro's noise alone
+    g = IndirectKalmanFilter(FilterConfig(mode="og"))
+    _straight(g, 50, step=g.step)
+    plain = g.step(5.0, DT, 0.02, 0.02, kick, None)
+    assert plain.theta_rad == pytest.approx(res.theta_rad, abs=1e-12)
+    assert error ** 2 / plain.cov_pose[2][2] > 100.0
+
+
+def test_an_encoder_gap_adds_the_motion_bound_before_the_step():
+    f = IndirectKalmanFilter(FilterConfig(mode="og"))
+    _straight(f, 20, speed_m_s=0.3)
+    ref = IndirectKalmanFilter(FilterConfig(mode="og"))
+    _straight(ref, 20, speed_m_s=0.3)
+    f.step_accounted(2.0 + 2.5, DT, 0.03, 0.03, 0.0, None, gap_s=2.5)
+    ref.step_accounted(2.0 + 2.5, DT, 0.03, 0.03, 0.0, None)
+    # 2.5 s at the last increment's 0.3 m/s: (0.75 m)^2 more in x and in y (the robot drove along x)
+    assert f.P[0, 0] - ref.P[0, 0] == pytest.approx(0.75 ** 2, rel=0.02)
+    assert f.P[1, 1] - ref.P[1, 1] == pytest.approx(0.75 ** 2, rel=0.02)
+    assert np.all(np.linalg.eigvalsh(f.P) > 0)
+
+
+def test_the_rail_check_catches_a_pinned_output_after_the_null_moved():
+    # CRS03 at 5 V: 20 mV per deg/s, +-100 deg/s; rails at 2.5 +- 2.0 V. A standstill calibration found the
+    # null 0.25 deg/s (5 mV) above the datasheet's 2.5 V: the pinned output then converts to 99.75 deg/s.
+    rail_counts = ADS1115_6V144.volts_to_counts(4.5)
+    for cls, expect in ((Crs03Model, False), (RailCheckedCrs03Model, True)):
+        m = cls(ADS1115_6V144)
+        m.null_v = 2.5 + 0.005
+        rate, saturated = m.rate_and_saturation(rail_counts)
+        assert math.degrees(rate) == pytest.approx(99.75, abs=0.01)
+        assert saturated is expect
+        assert m.convert(rail_counts).saturated is expect
+    m = RailCheckedCrs03Model(ADS1115_6V144)
+    m.null_v = 2.505
+    for volts in (2.5, 3.5, 1.5, 4.45, 0.55):  # 0, +-50, +-97.5 deg/s: inside the range
+        counts = ADS1115_6V144.volts_to_counts(volts)
+        assert not m.rate_and_saturation(counts)[1] and not m.convert(counts).saturated
+    assert m.rate_and_saturation(ADS1115_6V144.volts_to_counts(0.5))[1]  # the negative rail
