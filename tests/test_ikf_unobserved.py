@@ -116,12 +116,13 @@ def test_the_rail_check_catches_a_pinned_output_after_the_null_moved():
     for cls, expect in ((Crs03Model, False), (RailCheckedCrs03Model, True)):
         m = cls(ADS1115_6V144)
         m.null_v = 2.5 + 0.005
-        rate, saturated = m.rate_and_saturation(rail_counts)
-        assert math.degrees(rate) == pytest.approx(99.75, abs=0.01)
-        assert saturated is expect
-        assert m.convert(rail_counts).saturated is expect
+        reading = m.convert(rail_counts)
+        assert reading.rate_deg_s == pytest.approx(99.75, abs=0.01)
+        assert reading.saturated is expect
     m = RailCheckedCrs03Model(ADS1115_6V144)
     m.null_v = 2.505
+    rate, saturated = m.rate_and_saturation(rail_counts)  # the sources' per-sample path agrees
+    assert saturated and math.degrees(rate) == pytest.approx(99.75, abs=0.01)
     for volts in (2.5, 3.5, 1.5, 4.45, 0.55):  # 0, +-50, +-97.5 deg/s: inside the range
         counts = ADS1115_6V144.volts_to_counts(volts)
         assert not m.rate_and_saturation(counts)[1] and not m.convert(counts).saturated

@@ -269,7 +269,12 @@ class RailCheckedCrs03Model(Crs03Model):
             self.range_deg_s - self.saturation_margin_deg_s
 
     def rate_and_saturation(self, counts: int) -> tuple[float, bool]:
-        rate_rad_s, saturated = super().rate_and_saturation(counts)
+        """``(rate_rad_s, saturated)``: the parent's fast path where it has one, plus the rail check."""
+        parent = getattr(super(), "rate_and_saturation", None)
+        if parent is None:
+            reading = self.convert(counts)
+            return reading.rate_rad_s, reading.saturated
+        rate_rad_s, saturated = parent(counts)
         return rate_rad_s, saturated or self._at_rail(self.counts_to_volts(counts))
 
     def convert(self, counts: int) -> Crs03Reading:
