@@ -9,7 +9,7 @@ import pytest
 
 from firmware_bridge.devices.crs03 import ADS1115_6V144, Crs03Model
 from firmware_bridge.estimation.ikf import FilterConfig, IndirectKalmanFilter
-from firmware_bridge.estimation.unobserved import gap_inflation, rejected_a_inflation
+from firmware_bridge.estimation.unobserved import RejectionRun, gap_inflation, rejected_a_inflation
 from firmware_bridge.runtime.assembly import RailCheckedCrs03Model
 
 DT = 0.1
@@ -23,19 +23,33 @@ def _straight(f, n: int, *, speed_m_s: float = 0.2, step=None) -> None:
 
 
 def test_rejected_a_block_by_hand():
-    # y = 0.1 rad about a 0.2 m lever: position (0.02 m)^2 per axis, heading (0.1 rad)^2
+    # y = 0.1 rad about a 0.2 m lever: position (0.02 m)^2 per axis; the heading gets what it is owed
     q = np.array(rejected_a_inflation(0.1, 0.2))
-    assert q == pytest.approx(np.diag([4e-4, 4e-4, 1e-2]), abs=1e-15)
+    assert q == pytest.approx(np.diag([4e-4, 4e-4, 0.0]), abs=1e-15)
     assert np.array(rejected_a_inflation(-0.1, 0.2)) == pytest.approx(q)
+    assert np.array(rejected_a_inflation(0.05, 0.2, 0.0225)) == pytest.approx(
+        np.diag([1e-4, 1e-4, 0.0225]), abs=1e-15)
 
 
-def test_gap_block_by_hand():
-    # 2 s at 0.3 m/s and 0.1 rad/s: (0.6 m)^2 per axis, (0.2 rad)^2
-    assert np.array(gap_inflation(2.0, 0.3, -0.1)) == pytest.approx(np.diag([0.36, 0.36, 0.04]), abs=1e-15)
-    assert np.array(gap_inflation(0.0, 0.3, 0.1)) == pytest.approx(np.zeros((3, 3)))
+def test_rejection_run_owes_the_square_of_the_summed_disagreement():
+    run = RejectionRun()
+    assert run.gyro_lost() == 0.0  # no run: nothing owed
+    run.rejected(0.1)
+    run.rejected(0.05)
+    assert run.gyro_lost() == pytest.approx(0.15 ** 2)  # the gyro found faulty: the run's 0.15 rad
+    assert run.gyro_lost() == 0.0  # owed once
+    run.rejected(0.05)
+    assert run.gyro_lost() == pytest.approx(0.2 ** 2 - 0.15 ** 2)
+    run.rejected(-0.15)
+    assert run.gyro_lost() == 0.0  # the sum shrank: nothing more owed (variance is never taken back)
+    run.applied()
+    run.rejected(0.3)
+    assert run.n == 1 and run.gyro_lost() == pytest.approx(0.09)
+    run.applied()
+    assert run.gyro_lost() == 0.0  # a bump: ended by an applied update A, nothing owed
 
 
-@pytest.mark.parametrize("args", [(math.nan, 0.2), (0.1, -1.0), (0.1, math.inf)])
+@pytest.mark.parametrize("args", [(math.nan, 0.2), (0.1, -1.0), (0.1, math.inf), (0.1, 0.2, -1.0)])
 def test_rejected_a_block_refuses_bad_numbers(args):
     with pytest.raises(ValueError):
         rejected_a_inflation(*args)
@@ -76,24 +90,44 @@ def test_step_accounted_is_step_when_nothing_was_missed():
     assert np.array_equal(a.P, b.P)
 
 
-def test_a_gyro_fault_followed_through_a_rejected_update_stays_covered():
-    # The encoders are right (the robot drives straight), the gyro reports a 10 deg turn in one tick
-    # (a fault the health checks did not catch yet). The filter follows the gyro (a bump would look the
-    # same); the heading error it takes on must be inside its covariance: NEES_theta <= 1.
+def test_a_gyro_stuck_at_a_rate_stays_covered():
+    # The encoders are right (the robot drives straight), the gyro keeps reporting 50 deg/s (stuck at a
+    # rate) for 5 ticks before its health check trips (dpsi None). The filter follows it on every rejected
+    # tick; once the gyro is found faulty, the heading error it took on must be inside its covariance.
     f = IndirectKalmanFilter(FilterConfig(mode="og"))
     _straight(f, 50)
-    kick = math.radians(10.0)
-    res = f.step_accounted(5.0, DT, 0.02, 0.02, kick, None)
-    assert res.updates["A"] == "rejected"
-    error = res.theta_rad - 0.0  # truth: still heading 0
-    assert abs(error) == pytest.approx(kick, rel=0.05)
-    assert error ** 2 / res.cov_pose[2][2] <= 1.0
-    # the plain step takes the same heading on but keeps the covariance of the gyro's noise alone
     g = IndirectKalmanFilter(FilterConfig(mode="og"))
     _straight(g, 50, step=g.step)
+    rate = math.radians(50.0)
+    for k in range(1, 6):
+        res = f.step_accounted(5.0 + k * DT, DT, 0.02, 0.02, rate * DT, None)
+        plain = g.step(5.0 + k * DT, DT, 0.02, 0.02, rate * DT, None)
+        assert res.updates["A"] == plain.updates["A"] == "rejected"
+        assert plain.theta_rad == pytest.approx(res.theta_rad, abs=1e-12)  # the same heading taken on
+    res = f.step_accounted(5.6, DT, 0.02, 0.02, None, None)
+    plain = g.step(5.6, DT, 0.02, 0.02, None, None)
+    error = res.theta_rad - 0.0  # truth: still heading 0
+    assert abs(error) == pytest.approx(5 * rate * DT, rel=0.05)
+    assert error ** 2 / res.cov_pose[2][2] <= 1.0
+    assert error ** 2 / plain.cov_pose[2][2] > 100.0  # the plain step: the gyro's noise alone
+
+
+def test_a_lone_bump_adds_position_not_heading():
+    # one rejected tick (a bump the gyro saw) between applied ones: the heading variance is the plain
+    # step's, the position variance grows by (lever * y)^2 per axis
+    f = IndirectKalmanFilter(FilterConfig(mode="og"))
+    g = IndirectKalmanFilter(FilterConfig(mode="og"))
+    _straight(f, 50)
+    _straight(g, 50, step=g.step)
+    kick = math.radians(8.0)
+    res = f.step_accounted(5.0, DT, 0.02, 0.02, kick, None)
     plain = g.step(5.0, DT, 0.02, 0.02, kick, None)
-    assert plain.theta_rad == pytest.approx(res.theta_rad, abs=1e-12)
-    assert error ** 2 / plain.cov_pose[2][2] > 100.0
+    assert res.updates["A"] == "rejected"
+    y = 0.0 - kick  # z1 = odometry rotation (0) - gyro rotation
+    assert res.cov_pose[2][2] == pytest.approx(plain.cov_pose[2][2], rel=1e-9)
+    lever = FilterConfig().noise.bump_lever_arm_m
+    assert res.cov_pose[0][0] - plain.cov_pose[0][0] == pytest.approx((lever * y) ** 2, rel=0.01)
+    assert res.cov_pose[1][1] - plain.cov_pose[1][1] == pytest.approx((lever * y) ** 2, rel=0.01)
 
 
 def test_an_encoder_gap_adds_the_motion_bound_before_the_step():

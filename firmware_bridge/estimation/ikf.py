@@ -167,6 +167,7 @@ class IndirectKalmanFilter:
         self.counts = {"A_applied": 0, "A_rejected": 0, "B_applied": 0, "B_rejected": 0, "B_resets": 0}
         self.last_rejected_a_rad = math.nan  # the innovation of the newest rejected update A
         self._last_rates = (0.0, 0.0)  # (speed m/s, yaw rate rad/s) of the newest increment (gap bounds)
+        self._rejected_run = unobserved.RejectionRun()  # rejected updates A since the last applied one
 
     # -- feedback --------------------------------------------------------------------------
     def _feedback(self, dx: np.ndarray) -> None:
@@ -304,7 +305,8 @@ class IndirectKalmanFilter:
         ``gap_s``: seconds before this increment's start that no increment covers (the
         encoder reference was reset): the pose block of the last increment's speed and
         yaw rate over ``gap_s`` is added first. After a rejected update A the block of
-        its innovation is added. The equations of :meth:`step` (shared with the batched
+        its innovation is added, and when the gyro is unavailable at the end of a run of rejections
+        the heading variance that run owes (:class:`.unobserved.RejectionRun`). The equations of :meth:`step` (shared with the batched
         filter) are unchanged; this is the bridge's entry point.
         """
         noise = self.config.noise
@@ -312,7 +314,17 @@ class IndirectKalmanFilter:
             self.inflate_pose(unobserved.gap_inflation(gap_s, *self._last_rates))
         upd_a, upd_b, nis_a, nis_b = self.advance(t_s, dt_s, d_left_m, d_right_m, dpsi_rad, compass_heading_rad)
         if upd_a == "rejected":
-            self.inflate_pose(unobserved.rejected_a_inflation(self.last_rejected_a_rad, noise.bump_lever_arm_m))
+            # a bump: the gyro saw it, the heading that followed it is right; if the gyro is found
+            # faulty before an update A applies again, the heading owes what the run took on
+            y = self.last_rejected_a_rad
+            self._rejected_run.rejected(y)
+            self.inflate_pose(unobserved.rejected_a_inflation(y, noise.bump_lever_arm_m))
+        elif upd_a == "applied":
+            self._rejected_run.applied()
+        elif upd_a == "skipped":  # the gyro is unavailable: a run of rejections before it was the fault's
+            owed = self._rejected_run.gyro_lost()
+            if owed > 0.0:
+                self.inflate_pose(unobserved.rejected_a_inflation(0.0, 0.0, owed))
         b = self.config.wheelbase_nominal_m
         self._last_rates = (0.5 * (d_left_m + d_right_m) / dt_s, (d_right_m - d_left_m) / (b * dt_s))
         return self.result(t_s, {"A": upd_a, "B": upd_b}, {"A": nis_a, "B": nis_b})

@@ -7,10 +7,15 @@ through :meth:`IndirectKalmanFilter.inflate_pose`, so the covariance covers the
 error instead of the NEES reporting it later::
 
     rejected update A (|z1| beyond the gate: the encoders and the gyro disagree by y)
-        the heading followed one of them over the interval (the gyro), and either
-        may have been the wrong one (a bump: the encoders; a gyro fault that the
-        health checks did not catch yet: the gyro):
-            var(theta) += y^2
+        the heading followed the gyro over the interval. After a bump that is right
+        (the gyro saw the kick, the encoders did not). If instead the gyro's health
+        check trips during the run of rejections (no applied update A in between;
+        the gyro found stale, stuck or saturated), the run was the fault's: the
+        gyro was stuck at a rate or pinned before the check caught it, and the
+        heading error taken on over the run goes into the heading; the errors of
+        one faulty gyro add up (one sign), so it is their sum, not a sum of squares
+        (:class:`RejectionRun`):
+            var(theta) += (y_1 + ... + y_k)^2 - what the run already added
         a bump that turned the robot by y about a contact point up to a lever arm
         r from the centre (r = bump_lever_arm_m, half the wheelbase: a wheel
         catching an edge) moved the centre by up to r*|y| in an unknown direction:
@@ -30,7 +35,7 @@ from __future__ import annotations
 
 import math
 
-__all__ = ["rejected_a_inflation", "gap_inflation"]
+__all__ = ["rejected_a_inflation", "gap_inflation", "RejectionRun"]
 
 PoseBlock = tuple[tuple[float, float, float], tuple[float, float, float], tuple[float, float, float]]
 
@@ -39,12 +44,54 @@ def _diag(pos_var_m2: float, heading_var_rad2: float) -> PoseBlock:
     return ((pos_var_m2, 0.0, 0.0), (0.0, pos_var_m2, 0.0), (0.0, 0.0, heading_var_rad2))
 
 
-def rejected_a_inflation(innovation_rad: float, lever_arm_m: float) -> PoseBlock:
-    """The pose block after update A was rejected with innovation ``y`` (rad)."""
-    if not (math.isfinite(innovation_rad) and math.isfinite(lever_arm_m) and lever_arm_m >= 0.0):
-        raise ValueError(f"need a finite innovation and a lever arm >= 0, got {innovation_rad!r}, {lever_arm_m!r}")
-    y2 = innovation_rad * innovation_rad
-    return _diag(lever_arm_m * lever_arm_m * y2, y2)
+def rejected_a_inflation(innovation_rad: float, lever_arm_m: float, heading_var_rad2: float = 0.0) -> PoseBlock:
+    """The pose block after update A was rejected with innovation ``y`` (rad).
+
+    ``heading_var_rad2``: what a run of rejections owes the heading (:meth:`RejectionRun.rejected`;
+    0 for a lone rejection, a bump).
+    """
+    if not (math.isfinite(innovation_rad) and math.isfinite(lever_arm_m) and lever_arm_m >= 0.0
+            and math.isfinite(heading_var_rad2) and heading_var_rad2 >= 0.0):
+        raise ValueError(f"need a finite innovation, a lever arm >= 0 and a heading variance >= 0, got "
+                         f"{innovation_rad!r}, {lever_arm_m!r}, {heading_var_rad2!r}")
+    r_y = lever_arm_m * innovation_rad
+    return _diag(r_y * r_y, heading_var_rad2)
+
+
+class RejectionRun:
+    """Rejected updates A in a row (no applied one in between) and the heading variance they owe.
+
+    The run is owed to the heading only once the gyro's own health check confirms a fault
+    (:meth:`gyro_lost`: the next tick finds the gyro stale, stuck or saturated): a bump, or the
+    few small rejections at the start of a turn, end with an applied update A instead.
+    """
+
+    __slots__ = ("n", "sum_rad", "covered_rad2")
+
+    def __init__(self) -> None:
+        self.n = 0
+        self.sum_rad = 0.0
+        self.covered_rad2 = 0.0
+
+    def rejected(self, innovation_rad: float) -> None:
+        """Count one rejection (the heading followed the gyro by ``-innovation_rad``)."""
+        self.n += 1
+        self.sum_rad += innovation_rad
+
+    def gyro_lost(self) -> float:
+        """The gyro is unavailable during a run: the heading variance owed now (0 without a run)."""
+        if self.n == 0:
+            return 0.0
+        need = self.sum_rad * self.sum_rad
+        add = max(0.0, need - self.covered_rad2)
+        self.covered_rad2 = max(self.covered_rad2, need)
+        return add
+
+    def applied(self) -> None:
+        """An applied update A: the gyro and the encoders agree again, the run ends."""
+        self.n = 0
+        self.sum_rad = 0.0
+        self.covered_rad2 = 0.0
 
 
 def gap_inflation(gap_s: float, speed_m_s: float, yaw_rate_rad_s: float) -> PoseBlock:
