@@ -303,6 +303,7 @@ class CaptureReplay:
             self.gyro_source, self.gyro_feed = self._build_gyro()
         except (TypeError, ValueError) as exc:
             raise CaptureError(f"the recorded device settings are not usable: {exc}", path=self.path) from None
+        self._i2c_readers = self._i2c_reader_table()
         self.encoders = EncoderFeed()
         self._enc_q: deque[Any] = deque(maxlen=_MAX_STAGED)
         self._gyro_q: deque[Any] = deque(maxlen=_MAX_STAGED)
@@ -436,8 +437,26 @@ class CaptureReplay:
             self._last_state = state
 
     def _on_i2c(self, raw: bytes, flags: int | None, comment: str | None) -> None:
-        if len(raw) < 5:
-            raise DecodeError(f"I2C record of {len(raw)} bytes is shorter than its 5-byte header")
+        n = len(raw)
+        if n >= 7 and not raw[0] & lt.I2C_EVENT_RECORD:  # a data record (nearly all of them)
+            addr = raw[5] >> 1
+            if not raw[4] & lt.I2C_M_RD:
+                if n == 7:
+                    self._pending_reg[addr] = raw[6]
+                return
+            bus = self.bus
+            if bus._answer is not None:  # bus.expect(), inline: the previous answer was never asked for
+                bus.unused += 1
+            bus._answer = (addr, self._pending_reg.pop(addr, None), raw[6:])
+            reader = self._i2c_readers.get(addr)
+            if reader is None:
+                self.result.stats["i2c_other_device"] += 1
+            else:
+                reader()
+            bus.done()
+            return
+        if n < 5:
+            raise DecodeError(f"I2C record of {n} bytes is shorter than its 5-byte header")
         pending = self._pending_reg
         if raw[0] & lt.I2C_EVENT_RECORD:
             m = _ADDR_RE.search(comment or "")
@@ -465,14 +484,26 @@ class CaptureReplay:
         self.bus.done()
 
     def _read_device(self, addr: int) -> None:
-        if self.compass is not None and addr == self.cfg.compass.address:
-            sample = self.compass._read_once()  # one recorded attempt = one attempt of poll()
-            if not isinstance(sample, str):
-                self._on_compass_sample(sample)
-        elif self.cfg.gyro.enabled and self.cfg.gyro.source == "i2c-adc" and addr == self.cfg.gyro.address:
-            self.gyro_source.read_once()
-        else:
+        reader = self._i2c_readers.get(addr)
+        if reader is None:
             self.result.stats["i2c_other_device"] += 1
+        else:
+            reader()
+
+    def _read_compass(self) -> None:
+        sample = self.compass._read_once()  # one recorded attempt = one attempt of poll()
+        if not isinstance(sample, str):
+            self._on_compass_sample(sample)
+
+    def _i2c_reader_table(self) -> dict[int, Callable[[], None]]:
+        """Address -> the driver call one recorded read answers (the compass wins a shared address)."""
+        table: dict[int, Callable[[], None]] = {}
+        cfg = self.cfg
+        if cfg.gyro.enabled and cfg.gyro.source == "i2c-adc" and self.gyro_source is not None:
+            table[cfg.gyro.address] = self.gyro_source.read_once
+        if self.compass is not None:
+            table[cfg.compass.address] = self._read_compass
+        return table
 
     def _on_can(self, data: bytes, flags: int | None, comment: str | None) -> None:
         if flags is not None and flags & 3 == EPB_OUTBOUND:

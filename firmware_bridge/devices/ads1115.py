@@ -61,7 +61,11 @@ class Ads1115:
             data = self.bus.read_i2c_block_data(self.address, pointer, 2)
         except OSError as exc:
             raise self._fail(exc) from exc
-        try:
+        if type(data) is list and len(data) == 2:  # what smbus2 (and every twin) returns: checked cheaply
+            hi, lo = data
+            if type(hi) is int and type(lo) is int and 0 <= hi <= 255 and 0 <= lo <= 255:
+                return (hi << 8) | lo
+        try:  # anything else: the general check (bool, numpy ints, tuples ... or garbage)
             values = list(data)
             ok = len(values) == 2 and all(isinstance(v, int) and 0 <= v <= 255 for v in values)
         except TypeError:

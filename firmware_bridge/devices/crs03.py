@@ -160,8 +160,9 @@ class Crs03Model:
             raise ValueError(f"range_deg_s must be > 0, got {range_deg_s}")
         if not supply_v > 0:
             raise ValueError(f"supply_v must be > 0, got {supply_v}")
-        self.adc = adc
-        self.supply_v = float(supply_v)
+        self._adc = adc
+        self._supply_v = float(supply_v)
+        self._cache_adc()
         self.datasheet_null_v = self.supply_v / 2.0 if null_v is None else float(null_v)
         self.null_v = self.datasheet_null_v
         self.scale_v_per_deg_s = float(scale_v_per_deg_s) * self.supply_v / 5.0
@@ -170,6 +171,31 @@ class Crs03Model:
         if saturation_margin_deg_s is None:
             saturation_margin_deg_s = self.deg_s_per_count
         self.saturation_margin_deg_s = float(saturation_margin_deg_s)
+
+    # -- the ADC constants the hot path uses, recomputed whenever ``adc`` or ``supply_v`` changes ----
+    @property
+    def adc(self) -> AdcSpec:
+        return self._adc
+
+    @adc.setter
+    def adc(self, adc: AdcSpec) -> None:
+        self._adc = adc
+        self._cache_adc()
+
+    @property
+    def supply_v(self) -> float:
+        return self._supply_v
+
+    @supply_v.setter
+    def supply_v(self, supply_v: float) -> None:
+        self._supply_v = float(supply_v)
+        self._cache_adc()
+
+    def _cache_adc(self) -> None:
+        adc = self._adc
+        self._lsb_v = adc.lsb_v(self._supply_v)
+        self._min_code = adc.min_code
+        self._max_code = adc.max_code
 
     # -- conversions ------------------------------------------------------------
     @property
@@ -195,8 +221,21 @@ class Crs03Model:
                      or abs(rate_deg_s) >= self.range_deg_s - self.saturation_margin_deg_s)
         return Crs03Reading(rate_deg_s * DEG, rate_deg_s, volts, saturated)
 
+    def rate_and_saturation(self, counts: int) -> tuple[float, bool]:
+        """``(rate_rad_s, saturated)`` of :meth:`convert`, bit for bit, without building a reading.
+
+        The per-sample path of the gyro sources (100 Hz and more): the same
+        arithmetic in the same order, on the ADC constants cached for this
+        model (``lsb_v``, the clip codes; recomputed when ``adc`` or ``supply_v``
+        is set), reading ``null_v`` and the scale at every call.
+        """
+        rate_deg_s = self.sign * (counts * self._lsb_v - self.null_v) / self.scale_v_per_deg_s
+        saturated = (counts <= self._min_code or counts >= self._max_code
+                     or abs(rate_deg_s) >= self.range_deg_s - self.saturation_margin_deg_s)
+        return rate_deg_s * DEG, saturated
+
     def rate_rad_s(self, counts: int) -> float:
-        return self.convert(counts).rate_rad_s
+        return self.rate_and_saturation(counts)[0]
 
     @property
     def null_counts(self) -> float:

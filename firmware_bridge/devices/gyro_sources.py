@@ -92,7 +92,9 @@ class _SampleQueue:
         self.clock = clock
         self.stale_after_s = float(stale_after_s)
         self.stats = GyroSourceStats()
-        self.condition = threading.Condition()
+        self._queue_lock = threading.RLock()
+        self.condition = threading.Condition(self._queue_lock)
+        self._waiters = 0  # threads inside wait(): notify only when someone listens
         self._queue: deque[GyroSample] = deque()
         self._max_queue = max_queue
         self._listeners: list[Listener] = []
@@ -105,20 +107,25 @@ class _SampleQueue:
 
     def _deliver(self, t_s: float, counts: int, counter: int, *, saturated: bool = False,
                  temperature_c: float | None = None) -> GyroSample:
-        reading = self.model.convert(counts)
-        sample = GyroSample(t_s=t_s, rate_rad_s=reading.rate_rad_s, counts=counts, counter=counter,
-                            source=self.name, saturated=saturated or reading.saturated,
-                            temperature_c=temperature_c)
-        with self.condition:
+        # The per-sample path (100 Hz live, every recorded read in a replay): no reading object,
+        # positional construction, the condition's lock taken directly, no notify without waiters.
+        rate_rad_s, clipped = self.model.rate_and_saturation(counts)
+        saturated = saturated or clipped
+        sample = GyroSample(t_s, rate_rad_s, counts, counter, self.name, saturated, temperature_c)
+        stats = self.stats
+        with self._queue_lock:
             if self.queue_enabled:
-                if len(self._queue) >= self._max_queue:
-                    self._queue.popleft()
-                    self.stats.queue_overflows += 1
-                self._queue.append(sample)
-            self.stats.samples += 1
-            self.stats.saturated += sample.saturated
+                queue = self._queue
+                if len(queue) >= self._max_queue:
+                    queue.popleft()
+                    stats.queue_overflows += 1
+                queue.append(sample)
+            stats.samples += 1
+            if saturated:
+                stats.saturated += 1
             self.last_sample = sample
-            self.condition.notify_all()
+            if self._waiters:
+                self.condition.notify_all()
         for listener in self._listeners:
             try:
                 listener(sample)
@@ -128,14 +135,20 @@ class _SampleQueue:
         return sample
 
     def poll(self) -> list[GyroSample]:
-        with self.condition:
+        with self._queue_lock:
             out = list(self._queue)
             self._queue.clear()
         return out
 
     def wait(self, timeout_s: float | None) -> bool:
         """Wait (on the source's clock) until at least one sample is queued."""
-        return bool(self.clock.wait_for(lambda: bool(self._queue), timeout_s, self.condition))
+        with self._queue_lock:  # counted before the wait: a sample queued after this is notified
+            self._waiters += 1
+        try:
+            return bool(self.clock.wait_for(lambda: bool(self._queue), timeout_s, self.condition))
+        finally:
+            with self._queue_lock:
+                self._waiters -= 1
 
     @property
     def stale(self) -> bool:

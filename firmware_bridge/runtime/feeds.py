@@ -33,6 +33,7 @@ from __future__ import annotations
 import math
 import threading
 from collections import deque
+from collections.abc import Iterable
 from dataclasses import dataclass
 from typing import Any
 
@@ -135,18 +136,32 @@ class GyroFeed:
 
     def push(self, sample: GyroSample) -> None:
         """A saturated sample says only "faster than the range": it is counted, never integrated."""
-        if self.stuck is not None:
-            self.stuck.observe(sample.t_s, sample.counts)
+        stuck = self.stuck
+        if stuck is not None:
+            stuck.observe(sample.t_s, sample.counts)
         with self._lock:
             self.received += 1
-            self.last_rate_rad_s = None if sample.saturated else sample.rate_rad_s
             if sample.saturated:
+                self.last_rate_rad_s = None
                 self.saturated += 1
                 return
-            t_signal = sample.t_s - self.delay_s
-            self._integrator.add(t_signal, sample.rate_rad_s)
-            self.last_arrival_s = sample.t_s
+            t_s = sample.t_s
+            rate = self.last_rate_rad_s = sample.rate_rad_s
+            t_signal = t_s - self.delay_s
+            self._integrator.add(t_signal, rate)
+            self.last_arrival_s = t_s
             self.last_signal_s = t_signal
+
+    def push_many(self, samples: Iterable[GyroSample]) -> None:
+        """:meth:`push` each sample in order (one call for a batch, e.g. a tick's worth in a replay).
+
+        Exactly what pushing them one by one does: the stuck detector observes
+        each sample before it is counted, so its ``moving`` predicate sees the
+        same state per sample as with :meth:`push`.
+        """
+        push = self.push
+        for sample in samples:
+            push(sample)
 
     def integrate(self, t0_s: float, t1_s: float) -> Any:
         with self._lock:
