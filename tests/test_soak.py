@@ -65,8 +65,7 @@ def test_estimate_stays_accurate(soak):
     assert max(errors) < 0.5
     assert max(heading) < 5.0  # the compass keeps the heading bounded through every fault
     assert all(math.isfinite(v) for v in nees)
-    # Consistency under faults is NOT asserted: a bump or a lost link leaves an error the covariance
-    # does not cover (no inflation over gaps), so the pose NEES is only reported by the benchmark.
+    # Consistency under faults is asserted on a longer soak in tests/test_soak_consistency.py.
 
 
 def test_capture_reads_back(soak):

@@ -10,6 +10,11 @@ One :meth:`IndirectKalmanFilter.step` per fixed-rate tick::
     update B       z2 = wrap(theta - theta_C)  (mode ogc; gated, non-latching)
     feedback
 
+The bridge steps through :meth:`IndirectKalmanFilter.step_accounted`: the same
+step, plus the covariance of what the filter knows it did not observe (an encoder
+gap, a rejected update A; :mod:`.unobserved`) added around it through
+:meth:`IndirectKalmanFilter.inflate_pose`. The step's equations are shared with the batched filter.
+
 Update outcomes in ``StepResult.updates``: ``applied``, ``rejected`` (gate; for update A the heading
 then follows the gyro over that interval, nothing is learnt;
 counted in ``counts``), ``skipped`` (input missing), ``off`` (mode), and for B

@@ -16,7 +16,14 @@ Where the numbers come from (``/shared/protocols`` notes, seed paper Table 1):
   (1/128 mm) adds ~5e-12 m^2 per increment, negligible. (It was 1e-5, ten times
   the world's slip: odometry's NEES then sat at 0.6, far below its band.) Bumps
   (a 0.5 deg heading kick per 50 m) are not in this figure: update A's gate
-  catches them and the heading follows the gyro over that interval.
+  catches them, the heading follows the gyro over that interval, and the
+  position variance grows by ``(bump_lever_arm_m * kick)^2`` (the shove no sensor
+  sees; ``estimation/unobserved.py``).
+* Compass deviation, measured (24-hour-soak diagnosis): with the emulated
+  deviation (offset captured at start, residual one-cycle deviation of up to
+  3 deg) the sampled heading NEES of fault-free soaks was 0.5-0.7, and without the
+  deviation 0.15-0.5 (1 dof: consistent is 1): the 3.5 deg / 3 s model already
+  covers it, so no deviation term was added.
 * Compass correlation. The emulated CMPS03 error is 1 deg of white noise plus a
   deviation that is a function of the bearing (offset plus a one-cycle sinusoid
   of up to 3 deg, ``emulators.world``), as hard/soft iron makes it on a real
