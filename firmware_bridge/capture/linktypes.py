@@ -305,11 +305,18 @@ def encode_event(event: dict[str, Any]) -> bytes:
     return encode_upper_pdu(body)
 
 
+#: the tag list :func:`encode_event` writes: dissector name "json" (4 bytes, no padding), then the end tag
+EVENT_PREFIX = _tlv(EXP_PDU_TAG_DISSECTOR_NAME, EVENT_DISSECTOR.encode("ascii")) + struct.pack(">HH", EXP_PDU_TAG_END, 0)
+
+
 def decode_event(payload: bytes) -> dict[str, Any]:
-    tags, body = decode_upper_pdu(payload)
-    name = dissector_name(tags)
-    if name != EVENT_DISSECTOR:
-        raise DecodeError(f"exported PDU for dissector {name!r}, not a bridge JSON event")
+    if payload[:len(EVENT_PREFIX)] == EVENT_PREFIX:  # the writer's exact tag list: the JSON follows it
+        body = bytes(payload[len(EVENT_PREFIX):])
+    else:
+        tags, body = decode_upper_pdu(payload)
+        name = dissector_name(tags)
+        if name != EVENT_DISSECTOR:
+            raise DecodeError(f"exported PDU for dissector {name!r}, not a bridge JSON event")
     try:
         obj = json.loads(body.decode("utf-8"))
     except (UnicodeDecodeError, ValueError, RecursionError) as exc:

@@ -57,6 +57,7 @@ _ADDR_RE = re.compile(r" at 0x([0-9a-fA-F]{2})")
 _EVENT_ERRNO = {lt.I2C_EVENT_NACK: errno.EREMOTEIO, lt.I2C_EVENT_TIMEOUT: errno.ETIMEDOUT,
                 lt.I2C_EVENT_BUS_ERROR: errno.EIO}
 _MAX_STAGED = 100_000
+_EVENT_PREFIX_LEN = len(lt.EVENT_PREFIX)
 _RESET = object()
 #: a record handler: (data, epb flags, comment) of one packet
 _Handler = Callable[[bytes, "int | None", "str | None"], None]
@@ -519,6 +520,9 @@ class CaptureReplay:
         self.gyro_source.handle_message(msg)
 
     def _on_pdu(self, data: bytes, flags: int | None, comment: str | None) -> None:
+        if data[:_EVENT_PREFIX_LEN] == lt.EVENT_PREFIX:  # a bridge event as the writer writes it
+            self._on_event(lt.decode_event(data))
+            return
         payload = decode_payload(lt.LINKTYPE_WIRESHARK_UPPER_PDU, data)
         if isinstance(payload, dict):
             self._on_event(payload)

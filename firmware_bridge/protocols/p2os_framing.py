@@ -22,6 +22,7 @@ the decoder resynchronises at the next ``FA FB`` candidate.
 
 from __future__ import annotations
 
+import struct
 from collections.abc import MutableMapping
 from dataclasses import dataclass
 
@@ -53,14 +54,26 @@ class Frame:
         return encode_frame(self.type_id, self.payload)
 
 
+#: ``>nH`` structs by word count n, for the frame sizes P2OS uses (built on first use)
+_WORD_STRUCTS: dict[int, struct.Struct] = {}
+
+
 def checksum(body: bytes | bytearray | memoryview) -> int:
-    """P2OS checksum of ``body`` = the type byte and the data (devices.md 2.3)."""
+    """P2OS checksum of ``body`` = the type byte and the data (devices.md 2.3).
+
+    The big-endian 16-bit words are unpacked at once and summed (a sum taken
+    modulo 65536 at the end equals the running sum modulo 65536).
+    """
     data = bytes(body)
-    c = 0
     n = len(data)
-    for i in range(0, n - 1, 2):
-        c = (c + ((data[i] << 8) | data[i + 1])) & 0xFFFF
-    if n % 2:
+    words = n >> 1
+    fmt = _WORD_STRUCTS.get(words)
+    if fmt is None:
+        fmt = struct.Struct(f">{words}H")
+        if words <= MAX_LENGTH:
+            _WORD_STRUCTS[words] = fmt
+    c = sum(fmt.unpack_from(data)) & 0xFFFF
+    if n & 1:
         c ^= data[-1]
     return c
 

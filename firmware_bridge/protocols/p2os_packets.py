@@ -150,6 +150,15 @@ _SIP_FIXED = (("xpos", "u16"), ("ypos", "u16"), ("thpos", "i16"), ("left_vel", "
               ("compass", "u8"))
 
 
+#: the fixed SIP fields plus SONARCOUNT as one struct (19 bytes)
+_SIP_FIXED_STRUCT = struct.Struct("<" + "".join(_FMT[kind][1] for _, kind in _SIP_FIXED) + "B")
+_SONAR_ENTRY = struct.Struct("<BH")
+#: per number k of tail fields present: their struct (the first k of SIP_TAIL_FIELDS) and its size
+_SIP_TAIL_STRUCTS = [struct.Struct("<" + "".join(_FMT[kind][1] for _, kind in SIP_TAIL_FIELDS[:k]))
+                     for k in range(len(SIP_TAIL_FIELDS) + 1)]
+_SIP_TAIL_NAMES = tuple(name for name, _ in SIP_TAIL_FIELDS)
+
+
 @dataclass(frozen=True)
 class MotorSip(ServerPacket):
     """Standard motor SIP in wire units (see the module docstring). Tail fields are None if absent."""
@@ -197,6 +206,41 @@ class MotorSip(ServerPacket):
 
     @classmethod
     def from_payload(cls, type_id: int, payload: bytes) -> MotorSip:
+        """Decode a SIP payload (the layout in the module docstring).
+
+        A payload holding its fixed fields and every sonar entry it announces
+        (every SIP but a malformed one) is unpacked with precompiled structs and
+        the instance filled in one step (no per-field frozen ``__setattr__``:
+        10 Hz live, every recorded SIP in a replay); anything shorter goes
+        through the field-by-field reader, which names the byte it ran out at.
+        """
+        fixed = _SIP_FIXED_STRUCT.size
+        n = len(payload)
+        if n >= fixed:
+            *head, count = _SIP_FIXED_STRUCT.unpack_from(payload)
+            pos = fixed + 3 * count
+            if n >= pos:
+                values: dict[str, Any] = dict(zip(_SIP_FIXED_NAMES, head))
+                values["status_type"] = type_id
+                values["xpos"] &= 0x7FFF
+                values["ypos"] &= 0x7FFF
+                values["sonar"] = tuple(_SONAR_ENTRY.iter_unpack(payload[fixed:pos])) if count else ()
+                left = n - pos
+                k = 0
+                sizes = _SIP_TAIL_STRUCTS
+                while k < len(SIP_TAIL_FIELDS) and sizes[k + 1].size <= left:
+                    k += 1
+                tail = sizes[k].unpack_from(payload, pos) if k else ()
+                sip = object.__new__(cls)
+                sip.__dict__.update(_SIP_DEFAULTS, **values)
+                if k:
+                    sip.__dict__.update(zip(_SIP_TAIL_NAMES, tail))
+                return sip
+        return cls._from_payload_fields(type_id, payload)
+
+    @classmethod
+    def _from_payload_fields(cls, type_id: int, payload: bytes) -> MotorSip:
+        """The field-by-field decoder (the reference the struct path is tested against)."""
         r = _Reader(payload, f"SIP 0x{type_id:02x}")
         values: dict[str, Any] = {name: r.num(kind) for name, kind in _SIP_FIXED}
         values["xpos"] &= 0x7FFF
@@ -230,6 +274,12 @@ class MotorSip(ServerPacket):
         return bytes(out)
 
 
+_ENCODER_STRUCT = struct.Struct("<ii")
+_SIP_FIXED_NAMES = tuple(name for name, _ in _SIP_FIXED)
+#: every MotorSip field at its default (what an absent tail field reads as)
+_SIP_DEFAULTS: dict[str, Any] = {f.name: f.default for f in fields(MotorSip)}
+
+
 @dataclass(frozen=True)
 class EncoderPacket(ServerPacket):
     """ENCODERpac 0x90: cumulative left and right counts, int32 (they wrap at 2**32)."""
@@ -241,7 +291,9 @@ class EncoderPacket(ServerPacket):
 
     @classmethod
     def from_payload(cls, type_id: int, payload: bytes) -> EncoderPacket:
-        r = _Reader(payload, "ENCODERpac")
+        if len(payload) >= 8:
+            return cls(*_ENCODER_STRUCT.unpack_from(payload))
+        r = _Reader(payload, "ENCODERpac")  # short: the reader names the byte it ran out at
         return cls(r.num("i32"), r.num("i32"))
 
     def payload(self) -> bytes:
