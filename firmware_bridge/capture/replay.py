@@ -403,9 +403,11 @@ class CaptureReplay:
                 item = dataclasses.replace(item, t_s=float(enc[1]))
             self.encoders.push(item)
         if self.gyro_feed is not None:
-            n = int(ev.get("gyro_n", 0))
-            while self._gyro_q and self.gyro_feed.received < n:
-                self.gyro_feed.push(self._gyro_q.popleft())
+            gq = self._gyro_q
+            k = min(len(gq), int(ev.get("gyro_n", 0)) - self.gyro_feed.received)
+            if k > 0:  # the samples the live tick had: the oldest k staged, in order
+                popleft = gq.popleft
+                self.gyro_feed.push_many([popleft() for _ in range(k)])
         if self.compass_feed is not None:
             n = int(ev.get("comp_n", 0))
             comp = ev.get("comp")
@@ -576,6 +578,7 @@ class CaptureReplay:
         self._pending_reg: dict[int, int] = {}
         handlers: dict[tuple[int, int], _Handler | None] = {}
         first_ns = last_ns = None
+        offset_ns = 0
         wall0 = time.perf_counter()
         n = 0
         clock = self.clock
@@ -591,7 +594,7 @@ class CaptureReplay:
                 try:
                     for iface, t, data, flags, comment, offset in reader.iter_raw():
                         n += 1
-                        if progress is not None and n % 4096 == 0:
+                        if progress is not None and not n & 4095:
                             progress(n)
                         if iface is not last_iface:  # consecutive records mostly share an interface
                             key = (iface.index, iface.linktype)
@@ -606,16 +609,17 @@ class CaptureReplay:
                             first_ns = t
                             if self._offset_ns is None:
                                 self._offset_ns = -t
+                            offset_ns = self._offset_ns
                         last_ns = t
                         if realtime:
                             ahead = (t - first_ns) / 1e9 - (time.perf_counter() - wall0)
                             if ahead > 0:
                                 time.sleep(ahead)
-                        t += self._offset_ns
+                        t += offset_ns
                         if t > clock._now_ns:
-                            if heap:
-                                clock.set_ns(t)
-                            else:  # nothing scheduled on the replay clock: set_ns without its event loop
+                            if heap and heap[0][0] <= t:
+                                clock.set_ns(t)  # something is due: the clock's event loop fires it
+                            else:  # nothing due by t (the heap's top is its earliest entry): set_ns, no loop
                                 clock.pinned_s = None
                                 clock._now_ns = t
                         try:

@@ -76,14 +76,15 @@ class GyroIntegrator:
 
     def add(self, t_s: float, rate_rad_s: float) -> bool:
         """Append one sample; refuses (counts, returns False) a sample not newer than the last."""
-        if self._t and t_s <= self._t[-1]:
+        t = self._t
+        if t and t_s <= t[-1]:
             self.out_of_order += 1
             return False
-        self._t.append(float(t_s))
+        t.append(float(t_s))
         self._r.append(float(rate_rad_s))
-        if len(self._t) > self.max_samples:
-            drop = len(self._t) - self.max_samples
-            del self._t[:drop]
+        if len(t) > self.max_samples:
+            drop = len(t) - self.max_samples
+            del t[:drop]
             del self._r[:drop]
         return True
 

@@ -155,13 +155,31 @@ class GyroFeed:
     def push_many(self, samples: Iterable[GyroSample]) -> None:
         """:meth:`push` each sample in order (one call for a batch, e.g. a tick's worth in a replay).
 
-        Exactly what pushing them one by one does: the stuck detector observes
+        Exactly what pushing them one by one does (the stuck detector observes
         each sample before it is counted, so its ``moving`` predicate sees the
-        same state per sample as with :meth:`push`.
+        same state per sample as with :meth:`push`), with the lookups hoisted
+        out of the loop (``stuck`` is read once per batch).
         """
-        push = self.push
+        stuck = self.stuck
+        observe = stuck.observe if stuck is not None else None
+        add = self._integrator.add
+        delay_s = self.delay_s
+        lock = self._lock
         for sample in samples:
-            push(sample)
+            if observe is not None:
+                observe(sample.t_s, sample.counts)
+            with lock:
+                self.received += 1
+                if sample.saturated:
+                    self.last_rate_rad_s = None
+                    self.saturated += 1
+                    continue
+                t_s = sample.t_s
+                rate = self.last_rate_rad_s = sample.rate_rad_s
+                t_signal = t_s - delay_s
+                add(t_signal, rate)
+                self.last_arrival_s = t_s
+                self.last_signal_s = t_signal
 
     def integrate(self, t0_s: float, t1_s: float) -> Any:
         with self._lock:

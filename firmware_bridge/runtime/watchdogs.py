@@ -94,26 +94,30 @@ class StuckDetector:
 
     def observe(self, t_s: float, raw: Hashable) -> bool:
         """Record one raw reading; returns True when the input is (now) stuck."""
-        moving = True if self.moving is None else bool(self.moving())
-        with self._lock:
-            self.readings += 1
+        pred = self.moving
+        moving = True if pred is None else bool(pred())
+        with self._lock:  # one reading per sample of every sensor (100 Hz gyro): locals, no max()
+            readings = self.readings = self.readings + 1
             self.last_arrival_s = t_s
-            if self.readings > 1 and raw == self._last:
-                self.run += 1
-                self.run_moving += moving
+            if readings > 1 and raw == self._last:
+                run = self.run = self.run + 1
+                run_moving = self.run_moving = self.run_moving + moving
+                if run > self.max_run:
+                    self.max_run = run
             else:
-                self.run = 1
-                self.run_moving = 1 if moving else 0
+                run = self.run = 1
+                run_moving = self.run_moving = 1 if moving else 0
+                if self.max_run < 1:
+                    self.max_run = 1
             self._last = raw
-            self.max_run = max(self.max_run, self.run)
             lim = self.limits
-            stuck = self.run_moving >= lim.identical_n or (
-                lim.still_identical_n is not None and self.run >= lim.still_identical_n)
-            if stuck and not self.stuck:
-                self.episodes += 1
-            self.stuck = stuck
+            still_n = lim.still_identical_n
+            stuck = run_moving >= lim.identical_n or (still_n is not None and run >= still_n)
             if stuck:
+                if not self.stuck:
+                    self.episodes += 1
                 self.stuck_readings += 1
+            self.stuck = stuck
             return stuck
 
     def state(self, now_s: float) -> str:
