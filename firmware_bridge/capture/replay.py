@@ -456,7 +456,9 @@ class CaptureReplay:
                 self.result.stats["i2c_other_device"] += 1
             else:
                 reader()
-            bus.done()
+            if bus._answer is not None:  # bus.done(), inline
+                bus.unused += 1
+            bus._answer = bus._failure = None
             return
         if n < 5:
             raise DecodeError(f"I2C record of {n} bytes is shorter than its 5-byte header")
