@@ -175,13 +175,17 @@ class Ads1115Emulator(I2cDevice):
                 self._due_ns = None
                 if cfg is None:
                     return
-                t_s = due / 1e9
-                pos, neg = ads.MUX_INPUTS[cfg.mux]
-                volts = self._input_at(pos, t_s) - (0.0 if neg is None else self._input_at(neg, t_s))
-                self._regs[ads.PTR_CONVERSION] = ads.volts_to_code(volts, ads.PGA_FS_V[cfg.pga]) & 0xFFFF
-                self._conversions += 1
                 if self.config.mode == 0:
                     self._start_lazy(due, chained=True)
+                next_due = self._due_ns
+                # a conversion that the next one, also ended before now, overwrites in this very
+                # loop is never seen: counted, not computed (its input is a pure function of time)
+                if next_due is None or next_due >= now_ns:
+                    t_s = due / 1e9
+                    pos, neg = ads.MUX_INPUTS[cfg.mux]
+                    volts = self._input_at(pos, t_s) - (0.0 if neg is None else self._input_at(neg, t_s))
+                    self._regs[ads.PTR_CONVERSION] = ads.volts_to_code(volts, ads.PGA_FS_V[cfg.pga]) & 0xFFFF
+                self._conversions += 1
 
     def _start_lazy(self, now_ns: int, *, chained: bool = False) -> None:
         """The next continuous conversion starts at ``now_ns``; it ends where call_at would put it.
@@ -287,7 +291,7 @@ class Ads1115Emulator(I2cDevice):
         with self._lock:
             value = self._read_register(self._pointer)
             pair = value.to_bytes(2, "big")
-            return bytes(pair[i % 2] for i in range(n))
+            return pair if n == 2 else bytes(pair[i % 2] for i in range(n))
 
     def general_call(self, data: bytes) -> None:
         if data[:1] == bytes([ads.GENERAL_CALL_RESET]):

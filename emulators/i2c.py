@@ -259,7 +259,8 @@ class EmulatedSMBus:
                     self._notify(BusMessage(self.bus_number, address, is_read, b"" if is_read else out_data,
                                             exc.errno))
                     raise
-                self._notify(BusMessage(self.bus_number, address, is_read, out_data))
+                if self._observers:  # a message object only for someone who looks (a hot path)
+                    self._notify(BusMessage(self.bus_number, address, is_read, out_data))
             return results
 
     def _general_call(self, messages: Iterable[tuple[bool, bytes | int]]) -> list[bytes]:

@@ -49,6 +49,9 @@ class RigOptions:
     can_enabled: bool = True
     gyropac_enabled: bool = True  # the Pioneer's own A/D samples the gyro for its GYROpac packets
     control_period_s: float = 0.01  # the emulated motor controller's loop
+    #: the CRS03 steps computed when sampled instead of 200 clock events a second
+    #: (None: lazy on a real clock, stepped on a SimClock, whose runs are pinned)
+    gyro_lazy: bool | None = None
     systematic: SystematicErrors | None = None  # overrides `errors`
     world_overrides: dict[str, Any] = field(default_factory=dict)
 
@@ -105,6 +108,17 @@ class _MeanYawRate:
         self._t_s, self._theta_rad = t_s, theta
         return rate
 
+    def at(self, t_s: float) -> float:
+        """The same for a step instant ``t_s`` in the recent past (a lazily stepped gyro):
+        the world's heading there from its step history (``World.heading_at``)."""
+        dt = t_s - self._t_s
+        if dt <= 0.0:
+            return self._world.true_yaw_rate_rad_s()
+        theta = self._world.heading_at(t_s)
+        rate = (theta - self._theta_rad) / dt
+        self._t_s, self._theta_rad = t_s, theta
+        return rate
+
 
 class EmulatedRig:
     """The Pioneer-II with its CMPS03 and CRS03, in software."""
@@ -113,13 +127,18 @@ class EmulatedRig:
         self.clock = clock
         self.options = options or RigOptions()
         o = self.options
-        self.world = World(o.world_params(), clock=clock)
+        lazy = (not clock.simulated) if o.gyro_lazy is None else o.gyro_lazy
+        # real time: the controller steps the world every control period, so its own timer is only a
+        # backstop (1 s: the record rows are the same); the lazy gyro reads headings after the fact
+        self.world = World(o.world_params(), clock=clock, sync_period_s=None if clock.simulated else 1.0,
+                           heading_history=256 if lazy else 0)
         gyro_err = self.world.gyro_error_params()
         self._gyro_input = _MeanYawRate(self.world, clock)
         self.gyro = Crs03Emulator(self._gyro_input, clock, scale_error=gyro_err.scale - 1.0,
                                   bias_rad_s=gyro_err.bias_rad_s, noise_density_deg_s_rthz=o.gyro_noise_density_deg_s_rthz,
                                   bias_drift_rad_s_per_s=o.gyro_bias_drift_rad_s_per_s,
-                                  seed=o.seed * 7919 + 1, internal_rate_hz=o.gyro_internal_rate_hz)
+                                  seed=o.seed * 7919 + 1, internal_rate_hz=o.gyro_internal_rate_hz,
+                                  lazy=lazy, rate_at=self._gyro_input.at)
         self.compass = Cmps03Emulator(self.world.compass_bearing_deg, clock=clock, noise_deg=o.compass_noise_deg,
                                       seed=o.seed * 7919 + 2)
         self.adc = Ads1115Emulator({0: self.gyro.voltage}, clock=clock, vdd_v=5.0)

@@ -40,6 +40,7 @@ from __future__ import annotations
 
 import math
 import threading
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -291,11 +292,24 @@ class World(DiffDriveBody):
 
     Stepping, commands and truth queries hold one re-entrant lock, so on a
     RealClock a query from another thread never sees a half-done step.
+
+    ``sync_period_s`` is the period of that timer (default: the truth record
+    period); a real-time rig, whose motor controller steps the world every
+    20 ms anyway, sets it long to save wake-ups: the record rows are the same
+    (:meth:`step_to` records at every record instant it crosses).
+    ``heading_history`` > 0 keeps that many ``(t_s, theta_rad)`` step ends, so
+    :meth:`heading_at` can answer for an instant in the recent past (a lazily
+    stepped gyro emulator asks for its step instants after the fact).
     """
 
     def __init__(self, params: WorldParams | None = None, *, clock: Clock | None = None,
                  on_truth: Callable[[TruthSample], None] | None = None,
-                 record_capacity: int = 72_000) -> None:
+                 record_capacity: int = 72_000, sync_period_s: float | None = None,
+                 heading_history: int = 0) -> None:
+        if sync_period_s is not None and not sync_period_s > 0:
+            raise ValueError(f"sync_period_s must be > 0, got {sync_period_s!r}")
+        if heading_history < 0:
+            raise ValueError(f"heading_history must be >= 0, got {heading_history!r}")
         self._lock = threading.RLock()
         self.params = params if params is not None else WorldParams()
         sys_err = self.params.systematic
@@ -318,9 +332,12 @@ class World(DiffDriveBody):
         self._t0_s = t0_s
         self._record_k = 0
         self._record()  # the initial state at t0
+        self._heading_history: deque[tuple[float, float]] | None = (
+            deque([(t0_s, self.theta_rad)], maxlen=heading_history) if heading_history else None)
         self._timer: TimerHandle | None = None
         if clock is not None:
-            self._timer = clock.call_every(self.params.truth_record_period_s, self.sync)
+            period_s = self.params.truth_record_period_s if sync_period_s is None else sync_period_s
+            self._timer = clock.call_every(period_s, self.sync)
 
     # -- lifecycle ------------------------------------------------------------------
     def close(self) -> None:
@@ -352,6 +369,8 @@ class World(DiffDriveBody):
         with self._lock:
             self.sync()
             self._start_bump(_Bump(self.t_s, dur, float(heading_kick_rad), float(position_kick_m)))
+            if self._heading_history is not None:
+                self._heading_history.append((self.t_s, self.theta_rad))
 
     # -- stepping -------------------------------------------------------------------
     def step_to(self, t_s: float) -> None:
@@ -362,6 +381,8 @@ class World(DiffDriveBody):
                 next_record_s = self._t0_s + (self._record_k + 1) * period
                 t_end = min(t_s, next_record_s)
                 self._advance(t_end)
+                if self._heading_history is not None:
+                    self._heading_history.append((t_end, self.theta_rad))
                 if t_end == next_record_s:
                     self._record_k += 1
                     self._record()
@@ -466,6 +487,30 @@ class World(DiffDriveBody):
         with self._lock:
             self.sync()
             return self.theta_rad
+
+    def heading_at(self, t_s: float) -> float:
+        """True heading at ``t_s`` (at most now): linear between the kept step ends.
+
+        Heading is linear in time within one step (wheel speeds are constant
+        between changes; slip and bump shares are spread over the step), so this
+        is what :meth:`true_heading_rad` would have said at ``t_s``, up to where
+        slip would have split that step. Without ``heading_history``, or for
+        ``t_s`` older than what is kept, it is the nearest kept value.
+        """
+        with self._lock:
+            if t_s > self.t_s:  # not integrated that far yet (else: no new step, no extra slip draws)
+                self.sync()
+            history = self._heading_history
+            if history is None or t_s >= self.t_s:
+                return self.theta_rad
+            for i in range(len(history) - 1, -1, -1):  # the recent past: a few entries back
+                t0, theta0 = history[i]
+                if t0 <= t_s:
+                    if i + 1 == len(history):
+                        return theta0
+                    t1, theta1 = history[i + 1]  # t1 > t_s >= t0
+                    return theta0 + (theta1 - theta0) * (t_s - t0) / (t1 - t0)
+            return history[0][1]
 
     def true_bearing_deg(self) -> float:
         """True magnetic bearing, degrees clockwise from north, in [0, 360)."""
