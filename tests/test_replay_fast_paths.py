@@ -146,6 +146,7 @@ def test_rate_and_saturation_follows_a_new_adc_and_supply():
     for c in (0, 1, 300, 511, 512, 1022, 1023):
         r = model.convert(c)
         assert model.rate_and_saturation(c) == (r.rate_rad_s, r.saturated)
+        assert model.counts_to_volts(c) == c * (4.8 / 1023)  # 10-bit ratiometric: counts / 1023 * supply
     assert model.rate_and_saturation(1023)[1]  # the clip of the *new* ADC
 
 

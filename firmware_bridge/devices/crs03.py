@@ -204,7 +204,8 @@ class Crs03Model:
         return self.adc.lsb_v(self.supply_v) / self.scale_v_per_deg_s
 
     def counts_to_volts(self, counts: int) -> float:
-        return self.adc.counts_to_volts(counts, self.supply_v)
+        """``adc.counts_to_volts(counts, supply_v)``, on the cached volts per code (the same float)."""
+        return counts * self._lsb_v
 
     def volts_to_rate_deg_s(self, volts: float) -> float:
         return self.sign * (volts - self.null_v) / self.scale_v_per_deg_s
