@@ -9,6 +9,13 @@ robot a mission drives the configured route.
 Shutdown on SIGTERM/SIGINT (or ``--duration``): the tick in progress finishes,
 the readers stop, the robot gets ENABLE 0 and CLOSE, sinks and the capture are
 drained, flushed and closed, the learned calibration is saved, exit code 0.
+
+CPU (issue "Performance": under 5 % of a core at 10 Hz): the clock is an
+:class:`~firmware_bridge.runtime.scheduler.AlignedClock`, so the periodic
+callbacks on the clock-events thread (the 100 Hz gyro reads, and with emulated
+hardware the motor controller, SIPs, compass updates) share their wake-ups, and
+the tick's deadlines sit :data:`TICK_PHASE_S` after those instants, where that
+thread is idle.
 """
 
 from __future__ import annotations
@@ -24,13 +31,18 @@ from typing import Any
 from firmware_bridge.config import BridgeConfig
 from firmware_bridge.runtime.assembly import Station, build_station
 from firmware_bridge.runtime.clock import RealClock
+from firmware_bridge.runtime.scheduler import AlignedClock
 from firmware_bridge.runtime.sinks import CanPoseSink, CsvSink, JsonLinesSink, Sink, SinkSet, UdpSink
 from firmware_bridge.transport import open_can
 from firmware_bridge.transport.registry import load_plugin, parse_url
 
 log = logging.getLogger("firmware_bridge.daemon")
 
-__all__ = ["run_daemon", "build_sinks", "status_snapshot"]
+__all__ = ["run_daemon", "build_sinks", "status_snapshot", "TICK_PHASE_S"]
+
+#: tick deadlines at whole multiples of the tick period plus this: half way between the
+#: clock-events thread's instants (whole multiples of 10 ms at the default 100 Hz gyro rate)
+TICK_PHASE_S = 0.005
 
 
 def build_sinks(cfg: BridgeConfig, *, out: str | None, threaded: bool, clock: Any = None, rig: Any = None) -> SinkSet:
@@ -103,7 +115,7 @@ def run_daemon(cfg: BridgeConfig, *, duration_s: float | None = None, out: str |
             signal.signal(sig, lambda signum, frame: stop.set())
     if cfg.scheduler.switch_interval_s > 0:
         sys.setswitchinterval(cfg.scheduler.switch_interval_s)
-    clock = RealClock()
+    clock = AlignedClock(RealClock())
     urls = [cfg.robot.transport] + ([cfg.compass.transport] if cfg.compass.enabled else []) + \
         ([cfg.gyro.transport] if cfg.gyro.enabled and cfg.gyro.source != "gyropac" else [])
     rig = None
@@ -132,6 +144,8 @@ def run_daemon(cfg: BridgeConfig, *, duration_s: float | None = None, out: str |
         capture = CaptureSession(capture_file, clock=clock, threaded=True, max_bytes=cfg.capture.max_bytes or None,
                                  can_log=cfg.capture.can_log or None, config=cfg)
     station = build_station(cfg, clock, rig=rig, sinks=sinks, capture=capture, calibration=calibration)
+    if TICK_PHASE_S < station.scheduler.period_s:
+        station.scheduler.phase_s = TICK_PHASE_S
     started = clock.now()
     exit_code = 0
     mission_thread = None
