@@ -8,10 +8,17 @@ the threaded sink) and, once the ticks run, measures for ``seconds``:
   tick's compute time, from the scheduler's own statistics;
 * CPU use: process CPU time (``resource.getrusage``) over wall time, in percent
   of one core, minus the CPU of the background load thread when there is one
-  (that thread measures its own ``time.thread_time``). The emulated devices run
-  in the same process (clock-events thread), so this is daemon + emulators: an
-  upper bound of the daemon's own use. Per-thread figures come from
-  ``/proc/self/task/<tid>/stat`` where it exists.
+  (that thread measures its own ``time.thread_time``): ``cpu_pct``, daemon and
+  emulators together. The emulated devices run in the same process, so it is
+  split (``daemon_cpu_pct`` + ``emulator_cpu_pct``): emulator work is what the
+  emulators' own clock callbacks take (controller, SIPs, compass updates, world;
+  timed per callback by the daemon's AlignedClock) plus the time inside the
+  emulated I2C bus (the ADS1115 and CRS03 and CMPS03 models behind each read;
+  on a robot that is the kernel's i2c-dev); everything else is the daemon's,
+  including the clock-events thread's wake-ups. Per-thread figures
+  (``threads_cpu_pct``) come from ``/proc/self/task/<tid>/schedstat`` (the
+  scheduler's exact run time; ``stat``'s utime/stime are tick-sampled, which
+  misses or over-counts short periodic wake-ups) where it exists.
 
 Cases (``--matrix``)::
 
@@ -80,9 +87,18 @@ class LoopCase:
 
 
 def _thread_cpu_s(native_id: int | None) -> float | None:
-    """utime + stime of one thread of this process, from /proc (Linux); None elsewhere."""
+    """CPU time of one thread of this process, from /proc (Linux); None elsewhere.
+
+    ``schedstat``'s first field (ns on the CPU, exact); ``stat``'s utime + stime
+    (tick-sampled) where schedstat is missing.
+    """
     if native_id is None:
         return None
+    try:
+        with open(f"/proc/self/task/{native_id}/schedstat", encoding="ascii") as f:
+            return int(f.read().split()[0]) / 1e9
+    except (OSError, ValueError, IndexError):
+        pass
     try:
         with open(f"/proc/self/task/{native_id}/stat", encoding="ascii") as f:
             fields = f.read().rsplit(")", 1)[1].split()
@@ -138,6 +154,42 @@ class _GcWatch:
             self.max_pause_s = max(self.max_pause_s, time.perf_counter() - self._t0)
 
 
+class _EmulatorMeter:
+    """CPU the emulated devices take during the measured span (None when it cannot tell).
+
+    The daemon's AlignedClock times each clock callback per package; the
+    emulated I2C bus times its transfers. Both are switched on only here.
+    """
+
+    def __init__(self, station: Any) -> None:
+        self.clock = station.clock if hasattr(station.clock, "cpu_s_by_package") else None
+        rig = getattr(station, "rig", None)
+        self.bus = getattr(rig, "i2c", None) if rig is not None else None
+        if self.clock is None:
+            return
+        self.clock.account_cpu = True
+        self._cb0 = self.clock.cpu_s_by_package.get("emulators", 0.0)
+        self._wake0 = self.clock.wakeups
+        if self.bus is not None:
+            self.bus.account_cpu = True
+            self._bus0 = self.bus.cpu_s
+
+    def stop(self) -> float | None:
+        if self.clock is None:
+            return None
+        cb = self.clock.cpu_s_by_package.get("emulators", 0.0) - self._cb0
+        self._wakes = self.clock.wakeups - self._wake0
+        self.clock.account_cpu = False
+        bus = 0.0
+        if self.bus is not None:
+            bus = self.bus.cpu_s - self._bus0
+            self.bus.account_cpu = False
+        return cb + bus
+
+    def wakeups_per_s(self, wall_s: float) -> float | None:
+        return None if self.clock is None else getattr(self, "_wakes", 0) / wall_s
+
+
 def _config(case: LoopCase) -> BridgeConfig:
     cfg = default_config()
     return cfg.replace(
@@ -181,15 +233,23 @@ def bench_loop(case: LoopCase) -> dict[str, Any]:
             load.start()
         station = seen["station"]
         names = _threads_by_name()
-        tick_id, events_id = names.get(station.scheduler.name), names.get("clock-events")
-        tick_cpu0, events_cpu0 = _thread_cpu_s(tick_id), _thread_cpu_s(events_id)
+        meter = _EmulatorMeter(station)
+        threads0 = {name: _thread_cpu_s(tid) for name, tid in names.items()}
         ticks0 = station.scheduler.ticks
         ru0 = resource.getrusage(resource.RUSAGE_SELF)
         wall0 = time.monotonic()
         stop.wait(case.seconds)  # the measured span (stop is only set below)
         wall_s = time.monotonic() - wall0
         ru1 = resource.getrusage(resource.RUSAGE_SELF)
-        tick_cpu1, events_cpu1 = _thread_cpu_s(tick_id), _thread_cpu_s(events_id)
+        # threads started during the span (the mission) count from zero
+        threads1 = {name: _thread_cpu_s(tid) for name, tid in {**names, **_threads_by_name()}.items()}
+        for name in threads1.keys() - threads0.keys():
+            threads0[name] = 0.0
+        emulator_cpu_s = meter.stop()
+        tick_cpu0, events_cpu0 = threads0.get(station.scheduler.name), threads0.get("clock-events")
+        tick_cpu1, events_cpu1 = threads1.get(station.scheduler.name), threads1.get("clock-events")
+        threads_pct = {name: round(100.0 * (threads1[name] - c0) / wall_s, 3) for name, c0 in threads0.items()
+                       if c0 is not None and threads1.get(name) is not None and not name.startswith("bench-load")}
         ticks = station.scheduler.ticks - ticks0
         if load is not None:
             load.stop.set()
@@ -206,6 +266,11 @@ def bench_loop(case: LoopCase) -> dict[str, Any]:
             skipped_ticks=summary["skipped_ticks"],
             cpu_pct=100.0 * daemon_cpu_s / wall_s, process_cpu_pct=100.0 * process_cpu_s / wall_s,
             load_cpu_pct=100.0 * load_cpu_s / wall_s,
+            emulator_cpu_pct=None if emulator_cpu_s is None else 100.0 * emulator_cpu_s / wall_s,
+            daemon_cpu_pct=None if emulator_cpu_s is None
+            else 100.0 * max(daemon_cpu_s - emulator_cpu_s, 0.0) / wall_s,
+            threads_cpu_pct=threads_pct,
+            clock_wakeups_per_s=meter.wakeups_per_s(wall_s),
             tick_thread_cpu_pct=None if tick_cpu0 is None or tick_cpu1 is None
             else 100.0 * (tick_cpu1 - tick_cpu0) / wall_s,
             events_thread_cpu_pct=None if events_cpu0 is None or events_cpu1 is None
@@ -249,10 +314,13 @@ def default_matrix(rates: tuple[float, ...] = (50.0, 100.0), seconds: float = 60
 
 def _fmt(r: dict[str, Any]) -> str:
     rt = ", ".join(f"{k}: {v}" for k, v in r["realtime"].items())
-    tick_cpu = "-" if r["tick_thread_cpu_pct"] is None else f"{r['tick_thread_cpu_pct']:.1f}"
+    tick_cpu = "-" if r["tick_thread_cpu_pct"] is None else f"{r['tick_thread_cpu_pct']:.2f}"
+    own = "-" if r.get("daemon_cpu_pct") is None else f"{r['daemon_cpu_pct']:.2f}"
+    emu = "-" if r.get("emulator_cpu_pct") is None else f"{r['emulator_cpu_pct']:.2f}"
     return (f"{r['case']:<28} {r['ticks']:>6} {r['lateness_p50_ms']:>7.3f} {r['lateness_p99_ms']:>7.3f} "
             f"{r['lateness_max_ms']:>8.2f} {r['compute_p99_ms']:>8.3f} {r['overruns']:>5} "
-            f"{r['cpu_pct']:>6.1f} {tick_cpu:>6} {r['gc_collections']:>5} {r['gc_max_pause_ms']:>6.2f}  {rt}")
+            f"{r['cpu_pct']:>6.2f} {own:>6} {emu:>6} {tick_cpu:>6} {r['gc_collections']:>5} "
+            f"{r['gc_max_pause_ms']:>6.2f}  {rt}")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -265,7 +333,8 @@ def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(level=logging.ERROR)
     rates = tuple(float(r) for r in args.rates.split(","))
     print(f"{'case':<28} {'ticks':>6} {'p50 ms':>7} {'p99 ms':>7} {'max ms':>8} {'comp p99':>8} {'over':>5} "
-          f"{'cpu %':>6} {'tick %':>6} {'gc n':>5} {'gc ms':>6}  (lateness; cpu = process minus load thread, emulators included)")
+          f"{'cpu %':>6} {'own %':>6} {'emu %':>6} {'tick %':>6} {'gc n':>5} {'gc ms':>6}  "
+          "(lateness; cpu = process minus load thread = own (daemon) + emu (emulated devices))")
     for case in default_matrix(rates, args.seconds, full=args.matrix):
         print(_fmt(bench_loop(case)), flush=True)
     return 0

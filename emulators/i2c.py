@@ -29,6 +29,8 @@ every attached device's :meth:`I2cDevice.general_call`.
 Observers (``bus.add_observer(fn)``) are called with one :class:`BusMessage` per
 implied message, in order, including the one that failed (its ``errno`` set).
 Faults are injected with ``bus.fail_next(address, errno, count)``.
+``bus.account_cpu = True`` (benchmarks) sums the thread CPU time spent inside
+:meth:`EmulatedSMBus.transfer` (bus and devices: all emulation) in ``cpu_s``.
 """
 
 from __future__ import annotations
@@ -37,6 +39,7 @@ import ctypes
 import errno as _errno
 import os
 import threading
+import time
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from typing import Any, Self
@@ -138,6 +141,8 @@ class EmulatedSMBus:
         self.bus_number = 1
         self.funcs = 0
         self.pec = 0
+        self.account_cpu = False
+        self.cpu_s = 0.0
         if bus is not None:
             self.open(bus)
 
@@ -220,6 +225,17 @@ class EmulatedSMBus:
         Returns the bytes of each read message in order. Raises ``OSError`` as
         the Linux i2c-dev layer would (EREMOTEIO when no device answers).
         """
+        if self.account_cpu:
+            t0 = time.thread_time()
+            try:
+                return self._transfer(address, messages)
+            finally:
+                dt = time.thread_time() - t0
+                with self._lock:
+                    self.cpu_s += dt
+        return self._transfer(address, messages)
+
+    def _transfer(self, address: int, messages: Iterable[tuple[bool, bytes | int]]) -> list[bytes]:
         _check_address(address)
         if self.fd is None:
             raise _oserror(_errno.EBADF, f"{self.port} is not open")

@@ -11,13 +11,13 @@ from firmware_bridge.runtime.scheduler import AlignedClock, FixedRateScheduler
 
 
 def test_harmonic_timers_fire_together_on_their_own_grids():
-    clock = AlignedClock(RealClock())
+    clock = AlignedClock(RealClock(), offset_s=0.0037)
     fired: dict[str, list[tuple[int, int]]] = {"10ms": [], "20ms": [], "100ms": []}
     enough = threading.Event()
 
     def recorder(name: str, period_ns: int):
         def fn() -> None:
-            fired[name].append((clock.wakeups, clock.now_ns() // period_ns))
+            fired[name].append((clock.wakeups, (clock.now_ns() - 3_700_000) // period_ns))
             if len(fired["100ms"]) >= 4:
                 enough.set()
         return fn

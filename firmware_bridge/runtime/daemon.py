@@ -15,7 +15,9 @@ CPU (issue "Performance": under 5 % of a core at 10 Hz): the clock is an
 callbacks on the clock-events thread (the 100 Hz gyro reads, and with emulated
 hardware the motor controller, SIPs, compass updates) share their wake-ups, and
 the tick's deadlines sit :data:`TICK_PHASE_S` after those instants, where that
-thread is idle.
+thread is idle. The grid's offset is this process's own (the start time modulo
+10 ms): two daemons on one machine on the same absolute grid would wake
+together and fight for the cores.
 """
 
 from __future__ import annotations
@@ -40,9 +42,10 @@ log = logging.getLogger("firmware_bridge.daemon")
 
 __all__ = ["run_daemon", "build_sinks", "status_snapshot", "TICK_PHASE_S"]
 
-#: tick deadlines at whole multiples of the tick period plus this: half way between the
-#: clock-events thread's instants (whole multiples of 10 ms at the default 100 Hz gyro rate)
+#: tick deadlines this far after the clock-events thread's grid instants (which are 10 ms apart at
+#: the default 100 Hz gyro rate): half way between them
 TICK_PHASE_S = 0.005
+_GRID_S = 0.01
 
 
 def build_sinks(cfg: BridgeConfig, *, out: str | None, threaded: bool, clock: Any = None, rig: Any = None) -> SinkSet:
@@ -115,7 +118,9 @@ def run_daemon(cfg: BridgeConfig, *, duration_s: float | None = None, out: str |
             signal.signal(sig, lambda signum, frame: stop.set())
     if cfg.scheduler.switch_interval_s > 0:
         sys.setswitchinterval(cfg.scheduler.switch_interval_s)
-    clock = AlignedClock(RealClock())
+    base = RealClock()
+    grid_offset_s = (base.now_ns() % int(_GRID_S * 1e9)) / 1e9  # this process's own, in effect random
+    clock = AlignedClock(base, offset_s=grid_offset_s)
     urls = [cfg.robot.transport] + ([cfg.compass.transport] if cfg.compass.enabled else []) + \
         ([cfg.gyro.transport] if cfg.gyro.enabled and cfg.gyro.source != "gyropac" else [])
     rig = None
@@ -144,8 +149,7 @@ def run_daemon(cfg: BridgeConfig, *, duration_s: float | None = None, out: str |
         capture = CaptureSession(capture_file, clock=clock, threaded=True, max_bytes=cfg.capture.max_bytes or None,
                                  can_log=cfg.capture.can_log or None, config=cfg)
     station = build_station(cfg, clock, rig=rig, sinks=sinks, capture=capture, calibration=calibration)
-    if TICK_PHASE_S < station.scheduler.period_s:
-        station.scheduler.phase_s = TICK_PHASE_S
+    station.scheduler.phase_s = (grid_offset_s + TICK_PHASE_S) % station.scheduler.period_s
     started = clock.now()
     exit_code = 0
     mission_thread = None

@@ -197,7 +197,8 @@ class _AlignedTimer:
 
 
 class AlignedClock:
-    """A :class:`RealClock` whose periodic callbacks are due at whole multiples of their period.
+    """A :class:`RealClock` whose periodic callbacks are due at whole multiples of their period
+    (plus ``offset_s``).
 
     Everything but ``call_every`` without ``first_s`` goes to the wrapped clock
     unchanged. Those periodic timers live in this object's own heap; one
@@ -206,12 +207,21 @@ class AlignedClock:
     order, on the ``clock-events`` thread. A timer that fell behind skips the
     calls it missed (never bursts), as the wrapped clock's own periodic timers
     do; a callback that raises is logged and kept in ``last_exception``.
+
+    ``account_cpu = True`` (benchmarks) times each callback with
+    ``time.thread_time`` and sums it per top-level package of the callback
+    (``cpu_s_by_package``: ``"emulators"`` vs ``"firmware_bridge"``).
     """
 
     simulated = False
 
-    def __init__(self, base: RealClock | None = None) -> None:
+    def __init__(self, base: RealClock | None = None, *, offset_s: float = 0.0) -> None:
+        """``offset_s``: the grid is ``offset_s + k * period`` (a process's own offset keeps it off
+        the instants of another process on the same grid: the monotonic clock is system-wide)."""
+        if not 0.0 <= offset_s < 1.0:
+            raise ValueError(f"offset_s must be in [0, 1), got {offset_s!r}")
         self.base = base if base is not None else RealClock()
+        self.offset_ns = int(round(offset_s * 1e9))
         self._lock = threading.Lock()
         self._heap: list[tuple[int, int, _AlignedTimer]] = []
         self._seq = itertools.count()
@@ -223,6 +233,8 @@ class AlignedClock:
         self._closed = False
         self.wakeups = 0  # events of the wrapped clock this object ran (tests, benchmarks)
         self.last_exception: BaseException | None = None
+        self.account_cpu = False
+        self.cpu_s_by_package: dict[str, float] = {}
 
     # -- the wrapped clock ---------------------------------------------------------
     def now(self) -> float:
@@ -251,8 +263,9 @@ class AlignedClock:
         if first_s is not None:  # the caller chose its phase: keep it
             return self.base.call_every(period_s, fn, first_s=first_s)
         period_ns = int(round(period_s * 1e9))
-        earliest_ns = self.base.now_ns() + period_ns
-        timer = _AlignedTimer(-(-earliest_ns // period_ns) * period_ns, period_ns, fn)  # round up to the grid
+        earliest_ns = self.base.now_ns() + period_ns - self.offset_ns
+        due_ns = -(-earliest_ns // period_ns) * period_ns + self.offset_ns  # round up to the grid
+        timer = _AlignedTimer(due_ns, period_ns, fn)
         with self._lock:
             if self._closed:
                 raise RuntimeError("the clock is closed")
@@ -296,14 +309,19 @@ class AlignedClock:
                 heapq.heappush(heap, (timer.due_ns, next(self._seq), timer))
             if not self._closed:
                 self._arm()
+        account = self.account_cpu
         for timer in due:
             if timer.cancelled:
                 continue
+            t0 = time.thread_time() if account else 0.0
             try:
                 timer.fn()
             except Exception as exc:  # one failing callback must not starve the others
                 self.last_exception = exc
                 log.exception("clock callback %r failed", timer.fn)
+            if account:
+                package = (getattr(timer.fn, "__module__", None) or "?").split(".", 1)[0]
+                self.cpu_s_by_package[package] = self.cpu_s_by_package.get(package, 0.0) + time.thread_time() - t0
 
     def close(self) -> None:
         """Drop every aligned timer and close the wrapped clock."""
