@@ -9,7 +9,10 @@ against a baseline run in the same process, or a throughput with its baseline)::
     replay         capture s per wall s (1 h capture)   the live run that made it;        >= 500x
                                                         final estimate identical
     simulate       simulated s per wall s, one mode     all four modes; CPU time          >= 100x
-    loop           tick lateness p99 at 50 Hz (ms)      SCHED_FIFO case; CPU % at 10 Hz   < 1 ms, < 5 %
+    loop           tick lateness p99 at 50 Hz (ms)      SCHED_FIFO case                   < 1 ms
+    loop-cpu       process CPU % of a core at 10 Hz     daemon / emulated devices split   < 5 %
+                   (the emulators run in the process; the target is judged on the whole
+                   process, and the daemon's own share is shown beside it)
 
 The benchmark code lives in ``benchmarks/`` of a source checkout (loaded from
 there by path; an installed wheel has no benchmarks and says so in each row).
@@ -139,7 +142,11 @@ def _row_loop(w: Workload, out: dict[str, Any]) -> None:
                    "fifo_lateness_p99_ms": None if fifo is None else float(fifo["lateness_p99_ms"]),
                    "fifo": None if fifo is None else fifo["realtime"].get("sched_fifo"),
                    "cpu_rate_hz": float(cpu_row["rate_hz"]), "cpu_pct": float(cpu_row["cpu_pct"]),
-                   "tick_thread_cpu_pct": cpu_row["tick_thread_cpu_pct"]}
+                   "tick_thread_cpu_pct": cpu_row["tick_thread_cpu_pct"],
+                   "daemon_cpu_pct": cpu_row.get("daemon_cpu_pct"),
+                   "emulator_cpu_pct": cpu_row.get("emulator_cpu_pct"),
+                   "events_thread_cpu_pct": cpu_row.get("events_thread_cpu_pct"),
+                   "clock_wakeups_per_s": cpu_row.get("clock_wakeups_per_s")}
 
 
 _ROWS = (("ikf_step", _row_ikf), ("batched", _row_batched), ("replay", _row_replay),
@@ -242,8 +249,12 @@ def format_table(res: dict[str, Any]) -> str:
     row("loop", f"{lp['rate_hz']:g} Hz lateness p99 {_num(p99, '.3f')} ms", lbase, "< 1 ms",
         None if p99 is None else p99 < 1.0)
     if lp.get("cpu_pct") is not None:
-        row("loop-cpu", f"{lp['cpu_rate_hz']:g} Hz: {lp['cpu_pct']:.1f} % of a core",
-            f"tick thread {_num(lp.get('tick_thread_cpu_pct'), '.2f')} %; emulators in-process", "< 5 %",
+        if lp.get("daemon_cpu_pct") is not None:
+            split = (f"daemon {_num(lp.get('daemon_cpu_pct'), '.2f')} % + emulators "
+                     f"{_num(lp.get('emulator_cpu_pct'), '.2f')} %; tick {_num(lp.get('tick_thread_cpu_pct'), '.2f')} %")
+        else:
+            split = f"tick thread {_num(lp.get('tick_thread_cpu_pct'), '.2f')} %; emulators in-process"
+        row("loop-cpu", f"{lp['cpu_rate_hz']:g} Hz: {lp['cpu_pct']:.1f} % of a core (process)", split, "< 5 %",
             lp["cpu_pct"] < 5.0)
     for name, why in errors.items():
         if name not in {"ikf_step", "batched", "replay", "simulate", "loop"}:
