@@ -147,13 +147,15 @@ def test_the_rail_check_catches_a_pinned_output_after_the_null_moved():
     # CRS03 at 5 V: 20 mV per deg/s, +-100 deg/s; rails at 2.5 +- 2.0 V. A standstill calibration found the
     # null 0.25 deg/s (5 mV) above the datasheet's 2.5 V: the pinned output then converts to 99.75 deg/s.
     rail_counts = ADS1115_6V144.volts_to_counts(4.5)
-    for cls, expect in ((Crs03Model, False), (RailCheckedCrs03Model, True)):
-        m = cls(ADS1115_6V144)
+    models = ((lambda: Crs03Model(ADS1115_6V144), False), (lambda: Crs03Model(ADS1115_6V144, rail_check=True), True),
+              (lambda: RailCheckedCrs03Model(ADS1115_6V144), True))  # the alias keeps the check on
+    for make, expect in models:
+        m = make()
         m.null_v = 2.5 + 0.005
         reading = m.convert(rail_counts)
         assert reading.rate_deg_s == pytest.approx(99.75, abs=0.01)
         assert reading.saturated is expect
-    m = RailCheckedCrs03Model(ADS1115_6V144)
+    m = Crs03Model(ADS1115_6V144, rail_check=True)
     m.null_v = 2.505
     rate, saturated = m.rate_and_saturation(rail_counts)  # the sources' per-sample path agrees
     assert saturated and math.degrees(rate) == pytest.approx(99.75, abs=0.01)

@@ -127,16 +127,36 @@ def test_checksum_equals_the_rule(data):
 # -- CRS03 / ADS1115 -------------------------------------------------------------------------
 
 
+@pytest.mark.parametrize("rail_check", [False, True])
 @pytest.mark.parametrize("adc", [ADS1115_6V144, ADS1115_4V096, ADC10_5V, ADC12_5V])
-def test_rate_and_saturation_equals_convert_on_every_code(adc):
-    model = Crs03Model(adc, sign=-1 if adc is ADC10_5V else 1)
+def test_rate_and_saturation_equals_convert_on_every_code(adc, rail_check):
+    model = Crs03Model(adc, sign=-1 if adc is ADC10_5V else 1, rail_check=rail_check)
     step = 1 if adc.bits <= 12 else 7
     codes = list(range(adc.min_code, adc.max_code + 1, step)) + [adc.min_code, adc.max_code]
+    lsb_v = adc.lsb_v(5.0)
+    rails_v = (0.5, 4.5)  # CRS03-02 at 5 V: 2.5 V +- 100 deg/s * 20 mV
+    flagged_by_rail = 0
     for null_v in (model.null_v, model.null_v + 0.013):
         model.null_v = null_v
         for c in codes:
             r = model.convert(c)
             assert model.rate_and_saturation(c) == (r.rate_rad_s, r.saturated)
+            volts = c * lsb_v
+            # the rule, from the datasheet: the code's clip, the range from the calibrated null,
+            # and (rail_check) within one code of a rail; away from those edges nothing is flagged
+            near_rail = volts <= rails_v[0] + lsb_v * 1.001 or volts >= rails_v[1] - lsb_v * 1.001
+            rate_deg_s = abs(volts - null_v) / 0.020
+            near_range = rate_deg_s >= 100.0 - 1.001 * lsb_v / 0.020
+            clipped = c in (adc.min_code, adc.max_code)
+            if not (near_rail or near_range or clipped):
+                assert not r.saturated
+            elif clipped or rate_deg_s >= 100.0:
+                assert r.saturated
+            if rail_check and volts >= rails_v[1] and rate_deg_s < 100.0 - 1.001 * lsb_v / 0.020 and not clipped:
+                assert r.saturated  # at the rail though the calibrated null says < range: only the rail check
+                flagged_by_rail += 1
+    if rail_check and adc.full_scale_v > 4.5:
+        assert flagged_by_rail > 0  # the shifted null (+13 mV) left codes only the rail check catches
 
 
 def test_rate_and_saturation_follows_a_new_adc_and_supply():
@@ -282,3 +302,13 @@ def test_every_frame_of_a_simulated_capture_decodes_the_same_both_ways(tmp_path)
                 assert fast == MotorSip._from_payload_fields(frame.type_id, frame.payload)
     assert sips > 500  # one lap: ~75 s of SIPs at 10 Hz
     assert decoder.stats["bad_checksum"] == 0
+
+
+def test_assembly_and_replay_build_their_gyro_model_with_the_rail_check():
+    from firmware_bridge.config import default_config
+    from firmware_bridge.runtime.assembly import _gyro_model
+
+    model = _gyro_model(default_config(), ADS1115_6V144)
+    assert type(model) is Crs03Model and model.rail_check
+    model.null_v = 2.505  # a calibrated null 5 mV up: the pinned output reads 99.75 deg/s from it
+    assert model.rate_and_saturation(ADS1115_6V144.volts_to_counts(4.5))[1]

@@ -147,11 +147,26 @@ class Crs03Model:
     A sample is flagged ``saturated`` when the ADC code is at its clip, or the
     rate is within ``saturation_margin_deg_s`` (default: one ADC code) of
     +/-``range_deg_s``, where the gyro's output stops following the rate.
+
+    ``rail_check=True`` also flags a sample at the output *rails*. The gyro's
+    output stops at a voltage: the datasheet null (``null_v`` as given, else
+    ``supply_v / 2``) plus or minus ``range_deg_s`` times the scale. The check
+    above measures the rate from the *calibrated* null; once the standstill
+    calibration has moved the null by more than one code (any gyro bias above
+    ~0.01 deg/s on the ADS1115), a pinned output converts to a rate just below
+    the range and would pass as good (the filter then integrates 100 deg/s the
+    robot never turned: the soak's 35-60 deg heading jumps)::
+
+        saturated = clipped code
+                    or |rate from null_v|                          >= range_deg_s - margin
+                    or (rail_check and |volts - datasheet_null_v| / scale >= range_deg_s - margin)
+
+          volts   0.5 (rail) ..... 2.5 (datasheet null) ..... 4.5 (rail)     CRS03-02 at 5 V
     """
 
     def __init__(self, adc: AdcSpec, *, null_v: float | None = None, scale_v_per_deg_s: float = 0.020,
                  range_deg_s: float = 100.0, supply_v: float = 5.0, sign: int = +1,
-                 saturation_margin_deg_s: float | None = None) -> None:
+                 saturation_margin_deg_s: float | None = None, rail_check: bool = False) -> None:
         if sign not in (-1, 1):
             raise ValueError(f"sign must be +1 or -1, got {sign!r}")
         if not scale_v_per_deg_s > 0:
@@ -171,6 +186,8 @@ class Crs03Model:
         if saturation_margin_deg_s is None:
             saturation_margin_deg_s = self.deg_s_per_count
         self.saturation_margin_deg_s = float(saturation_margin_deg_s)
+        #: also flag samples whose voltage is within the margin of a rail (see the class docstring)
+        self.rail_check = bool(rail_check)
 
     # -- the ADC constants the hot path uses, recomputed whenever ``adc`` or ``supply_v`` changes ----
     @property
@@ -214,12 +231,18 @@ class Crs03Model:
         """Inverse of :meth:`volts_to_rate_deg_s` (for tests and emulators)."""
         return self.null_v + self.sign * rate_deg_s * self.scale_v_per_deg_s
 
+    def at_rail(self, volts: float) -> bool:
+        """True when ``volts`` is within the saturation margin of an output rail (datasheet null +- range)."""
+        return abs(volts - self.datasheet_null_v) / self.scale_v_per_deg_s >= \
+            self.range_deg_s - self.saturation_margin_deg_s
+
     def convert(self, counts: int) -> Crs03Reading:
         """Counts -> :class:`Crs03Reading` (rate CCW positive, saturation flagged)."""
         volts = self.counts_to_volts(counts)
         rate_deg_s = self.volts_to_rate_deg_s(volts)
         saturated = (self.adc.is_clipped(counts)
-                     or abs(rate_deg_s) >= self.range_deg_s - self.saturation_margin_deg_s)
+                     or abs(rate_deg_s) >= self.range_deg_s - self.saturation_margin_deg_s
+                     or (self.rail_check and self.at_rail(volts)))
         return Crs03Reading(rate_deg_s * DEG, rate_deg_s, volts, saturated)
 
     def rate_and_saturation(self, counts: int) -> tuple[float, bool]:
@@ -228,11 +251,14 @@ class Crs03Model:
         The per-sample path of the gyro sources (100 Hz and more): the same
         arithmetic in the same order, on the ADC constants cached for this
         model (``lsb_v``, the clip codes; recomputed when ``adc`` or ``supply_v``
-        is set), reading ``null_v`` and the scale at every call.
+        is set), reading ``null_v``, the scale and the rail check at every call.
         """
-        rate_deg_s = self.sign * (counts * self._lsb_v - self.null_v) / self.scale_v_per_deg_s
-        saturated = (counts <= self._min_code or counts >= self._max_code
-                     or abs(rate_deg_s) >= self.range_deg_s - self.saturation_margin_deg_s)
+        volts = counts * self._lsb_v
+        scale = self.scale_v_per_deg_s
+        rate_deg_s = self.sign * (volts - self.null_v) / scale
+        limit_deg_s = self.range_deg_s - self.saturation_margin_deg_s
+        saturated = (counts <= self._min_code or counts >= self._max_code or abs(rate_deg_s) >= limit_deg_s
+                     or (self.rail_check and abs(volts - self.datasheet_null_v) / scale >= limit_deg_s))
         return rate_deg_s * DEG, saturated
 
     def rate_rad_s(self, counts: int) -> float:
@@ -278,4 +304,5 @@ class Crs03Model:
 
     def __repr__(self) -> str:
         return (f"Crs03Model({self.adc.name or self.adc!r}, null_v={self.null_v:.4f}, "
-                f"scale_v_per_deg_s={self.scale_v_per_deg_s}, range_deg_s={self.range_deg_s}, sign={self.sign:+d})")
+                f"scale_v_per_deg_s={self.scale_v_per_deg_s}, range_deg_s={self.range_deg_s}, sign={self.sign:+d}"
+                f"{', rail_check=True' if self.rail_check else ''})")

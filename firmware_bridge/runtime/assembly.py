@@ -26,7 +26,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from firmware_bridge.config import BridgeConfig
-from firmware_bridge.devices.crs03 import ADC10_5V, ADS1115_6V144, AdcSpec, Crs03Model, Crs03Reading
+from firmware_bridge.devices.crs03 import ADC10_5V, ADS1115_6V144, AdcSpec, Crs03Model
 from firmware_bridge.devices.gyro_integrator import GyroIntegrator
 from firmware_bridge.devices.pioneer import PioneerRobot
 from firmware_bridge.devices.robot_params import P2DX
@@ -248,48 +248,17 @@ def _open_options(url: str, clock: Any, rig: Any) -> dict[str, Any]:
 
 
 class RailCheckedCrs03Model(Crs03Model):
-    """The CRS03 model whose saturation check also looks at the output rails.
+    """:class:`Crs03Model` with ``rail_check=True`` by default (the check lives in the model itself)."""
 
-    The gyro's output stops at a *voltage*: the datasheet null plus or minus
-    ``range_deg_s`` times the scale. :class:`Crs03Model` flags a sample whose rate,
-    measured from the *calibrated* null, is within one ADC code of the range; once
-    the standstill calibration has moved the null by more than one code (any gyro
-    bias above ~0.01 deg/s on the ADS1115), a pinned output converts to a rate just
-    below the range and passed as good: the filter then integrated 100 deg/s that
-    the robot never turned (the soak's 35-60 deg heading jumps). Here a sample is
-    also saturated when its voltage, measured from the datasheet null, is within
-    one code of a rail::
-
-        saturated = Crs03Model's check
-                    or |volts - datasheet_null_v| / scale >= range_deg_s - margin
-    """
-
-    def _at_rail(self, volts: float) -> bool:
-        return abs(volts - self.datasheet_null_v) / self.scale_v_per_deg_s >= \
-            self.range_deg_s - self.saturation_margin_deg_s
-
-    def rate_and_saturation(self, counts: int) -> tuple[float, bool]:
-        """``(rate_rad_s, saturated)``: the parent's fast path where it has one, plus the rail check."""
-        parent = getattr(super(), "rate_and_saturation", None)
-        if parent is None:
-            reading = self.convert(counts)
-            return reading.rate_rad_s, reading.saturated
-        rate_rad_s, saturated = parent(counts)
-        return rate_rad_s, saturated or self._at_rail(self.counts_to_volts(counts))
-
-    def convert(self, counts: int) -> Crs03Reading:
-        reading = super().convert(counts)
-        if reading.saturated:
-            return reading
-        if self._at_rail(reading.volts):
-            return Crs03Reading(reading.rate_rad_s, reading.rate_deg_s, reading.volts, True)
-        return reading
+    def __init__(self, adc: AdcSpec, **kwargs: Any) -> None:
+        kwargs.setdefault("rail_check", True)
+        super().__init__(adc, **kwargs)
 
 
 def _gyro_model(cfg: BridgeConfig, adc: AdcSpec, *, sign: int = 1) -> Crs03Model:
     g = cfg.gyro
-    return RailCheckedCrs03Model(adc, null_v=g.null_v, scale_v_per_deg_s=g.scale_v_per_deg_s, supply_v=g.supply_v,
-                                 sign=sign)
+    return Crs03Model(adc, null_v=g.null_v, scale_v_per_deg_s=g.scale_v_per_deg_s, supply_v=g.supply_v,
+                      sign=sign, rail_check=True)
 
 
 def build_station(cfg: BridgeConfig, clock: Any, *, modes: list[str] | None = None, rig: Any = None,
