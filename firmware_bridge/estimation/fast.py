@@ -44,41 +44,45 @@ _N_COLS = N_STATES + _N_NOISE + len(PARAM_ROWS)
 
 
 class Propagator:
-    """Work arrays for ``P' = F P F^T + Q`` with F and Q given by their sparse entries."""
+    """Work arrays for ``P' = F P F^T + Q`` with F and Q given by their sparse entries.
 
-    __slots__ = ("_templates", "_index", "_gcol", "_d", "_rates", "_dt_s")
+    Per kind, one template of ``M`` holds the identity block and zeros; each step
+    writes F's entries, the scaled noise columns and the parameter noise
+    ``sqrt(q * dt)`` (recomputed only when ``dt`` changes) through one precomputed
+    array of flat indices into ``M``.
+    """
+
+    __slots__ = ("_templates", "_flat", "_gcol", "_d", "_rates", "_dt_s", "_param_std")
 
     def __init__(self, param_rw_var_per_s: tuple[float, ...]) -> None:
         if len(param_rw_var_per_s) != len(PARAM_ROWS):
             raise ValueError(f"need {len(PARAM_ROWS)} parameter random-walk rates")
         self._rates = tuple(float(r) for r in param_rw_var_per_s)
         self._templates: dict[int, np.ndarray] = {}
-        self._index: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        self._flat: dict[int, np.ndarray] = {}
         self._gcol = {kind: tuple(c for _, c in pattern) for kind, pattern in G_PATTERN.items()}
+        param_rows = list(PARAM_ROWS)
+        param_cols = [N_STATES + _N_NOISE + k for k in range(len(PARAM_ROWS))]
         for kind, f_pat in F_PATTERN.items():
             template = np.zeros((N_STATES, _N_COLS))
             template[:, :N_STATES] = np.eye(N_STATES)
             self._templates[kind] = template
-            rows = [r for r, _ in f_pat] + [r for r, _ in G_PATTERN[kind]]
-            cols = [c for _, c in f_pat] + [N_STATES + c for _, c in G_PATTERN[kind]]
-            self._index[kind] = (np.array(rows, dtype=np.intp), np.array(cols, dtype=np.intp))
+            # the order of the values predict() writes: F's entries, G's scaled entries, parameter noise
+            rows = [r for r, _ in f_pat] + [r for r, _ in G_PATTERN[kind]] + param_rows
+            cols = [c for _, c in f_pat] + [N_STATES + c for _, c in G_PATTERN[kind]] + param_cols
+            self._flat[kind] = np.ravel_multi_index((np.array(rows), np.array(cols)), template.shape)
         self._d = np.zeros((_N_COLS, _N_COLS))
         self._d[N_STATES:, N_STATES:] = np.eye(_N_COLS - N_STATES)
         self._dt_s = math.nan
-
-    def _set_dt(self, dt_s: float) -> None:
-        for template in self._templates.values():
-            for k, (row, rate) in enumerate(zip(PARAM_ROWS, self._rates)):
-                template[row, N_STATES + _N_NOISE + k] = math.sqrt(rate * dt_s)
-        self._dt_s = dt_s
+        self._param_std: tuple[float, ...] = (0.0,) * len(PARAM_ROWS)  # no parameter noise before set_dt
 
     def predict(self, p: np.ndarray, kind: int, f_values: tuple[float, ...], g_values: tuple[float, ...],
                 noise_var: tuple[float, float, float]) -> np.ndarray:
-        """Return ``F P F^T + Q`` (a new array, exactly symmetric)."""
+        """Return ``F P F^T + Q`` (a new array, exactly symmetric). Call :meth:`set_dt` first."""
         m = self._templates[kind].copy()
-        rows, cols = self._index[kind]
         std = (math.sqrt(noise_var[0]), math.sqrt(noise_var[1]), math.sqrt(noise_var[2]))
-        m[rows, cols] = f_values + tuple([v * std[c] for c, v in zip(self._gcol[kind], g_values)])
+        m.put(self._flat[kind], f_values + tuple([v * std[c] for c, v in zip(self._gcol[kind], g_values)])
+              + self._param_std)
         d = self._d
         d[:N_STATES, :N_STATES] = p
         out = m.dot(d).dot(m.T)  # ndarray.dot: the least call overhead for 9x17 products
@@ -87,9 +91,10 @@ class Propagator:
         return out
 
     def set_dt(self, dt_s: float) -> None:
-        """Refresh the parameter-noise columns when the step length changes."""
+        """The parameter-noise entries ``sqrt(q * dt)`` of this step length (recomputed when it changes)."""
         if dt_s != self._dt_s:
-            self._set_dt(dt_s)
+            self._param_std = tuple([math.sqrt(rate * dt_s) for rate in self._rates])
+            self._dt_s = dt_s
 
 
 def scalar_update(p: np.ndarray, u: np.ndarray, s: float, innovation: float) -> tuple[np.ndarray, np.ndarray]:
@@ -100,4 +105,5 @@ def scalar_update(p: np.ndarray, u: np.ndarray, s: float, innovation: float) -> 
     k = u / s
     t = np.multiply.outer(k, u - (0.5 * s) * k)
     t += t.T
-    return p - t, k * innovation
+    np.subtract(p, t, out=t)  # P - (t + t^T), into t's storage (no third 9x9 array)
+    return t, k * innovation
