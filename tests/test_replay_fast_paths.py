@@ -27,7 +27,8 @@ from firmware_bridge.devices.crs03 import ADC10_5V, ADC12_5V, ADS1115_4V096, ADS
 from firmware_bridge.devices.gyro_integrator import GyroIntegrator
 from firmware_bridge.devices.samples import EncoderSample, GyroSample
 from firmware_bridge.errors import DecodeError
-from firmware_bridge.protocols.p2os_framing import P2osFrameDecoder, checksum
+from firmware_bridge.protocols.p2os_framing import MAX_FRAME_BYTES, P2osFrameDecoder, checksum
+from firmware_bridge.protocols.p2os_framing import decode as p2os_decode
 from firmware_bridge.protocols.p2os_packets import EncoderPacket, MotorSip
 from firmware_bridge.runtime.feeds import EncoderFeed, GyroFeed
 from firmware_bridge.runtime.watchdogs import attach_stuck_detectors
@@ -312,3 +313,55 @@ def test_assembly_and_replay_build_their_gyro_model_with_the_rail_check():
     assert type(model) is Crs03Model and model.rail_check
     model.null_v = 2.505  # a calibrated null 5 mV up: the pinned output reads 99.75 deg/s from it
     assert model.rate_and_saturation(ADS1115_6V144.volts_to_counts(4.5))[1]
+
+
+# -- P2OS frames decoded in place -------------------------------------------------------------
+
+
+def _reference_feed(state: dict, chunk: bytes) -> list:
+    """The decoder's loop on :func:`decode` (the pure codec), copying the buffer per call."""
+    frames = []
+    for offset in range(0, len(chunk), MAX_FRAME_BYTES):
+        state["buf"] += chunk[offset:offset + MAX_FRAME_BYTES]
+        while state["buf"]:
+            consumed, frame = p2os_decode(state["buf"], state["stats"])
+            if consumed == 0:
+                break
+            state["buf"] = state["buf"][consumed:]
+            if frame is not None:
+                frames.append(frame)
+    return frames
+
+
+def _frame(type_id: int, payload: bytes) -> bytes:
+    body = bytes([type_id]) + payload
+    ck = _rule_checksum(body)
+    return b"\xfa\xfb" + bytes([len(body) + 2]) + body + bytes([ck >> 8, ck & 0xFF])
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.lists(st.one_of(st.binary(max_size=40),
+                          st.builds(_frame, st.integers(0, 255), st.binary(max_size=60)),
+                          st.builds(lambda f, i: f[:i] + bytes([f[i] ^ 0x10]) + f[i + 1:] if i < len(f) else f,
+                                    st.builds(_frame, st.integers(0, 255), st.binary(max_size=30)),
+                                    st.integers(0, 40)),
+                          st.just(b"\xfa"), st.just(b"\xfa\xfb\xff"), st.just(b"\xfa\xfb\x02")),
+                max_size=12),
+       st.lists(st.integers(1, 500), min_size=1, max_size=6))
+def test_decoder_in_place_equals_the_decode_loop(pieces, cuts):
+    stream = b"".join(pieces)
+    dec = P2osFrameDecoder()
+    ref = {"buf": b"", "stats": {"frames": 0, "junk_bytes": 0, "bad_length": 0, "bad_checksum": 0, "overflow": 0}}
+    pos, k, got = 0, 0, []
+    while pos < len(stream):
+        n = cuts[k % len(cuts)]
+        chunk = stream[pos:pos + n]
+        frames = dec.feed(chunk)
+        assert frames == _reference_feed(ref, chunk)
+        assert dec.stats == ref["stats"] and dec.buffered == len(ref["buf"])
+        got += frames
+        pos, k = pos + n, k + 1
+    good = [p for p in pieces if len(p) >= 5 and p[:2] == b"\xfa\xfb" and p[2] + 3 == len(p)
+            and _rule_checksum(p[3:-2]) == (p[-2] << 8 | p[-1])]
+    if len(good) == len(pieces):  # nothing but good frames: each one comes out, in order
+        assert [(f.type_id, f.payload) for f in got] == [(p[3], p[4:-2]) for p in good]

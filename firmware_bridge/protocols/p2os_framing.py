@@ -65,16 +65,20 @@ def checksum(body: bytes | bytearray | memoryview) -> int:
     modulo 65536 at the end equals the running sum modulo 65536).
     """
     data = bytes(body)
-    n = len(data)
+    return _checksum_at(data, 0, len(data))
+
+
+def _checksum_at(buf: bytes | bytearray, start: int, n: int) -> int:
+    """:func:`checksum` of ``buf[start:start + n]``, read in place (no copy of the bytes)."""
     words = n >> 1
     fmt = _WORD_STRUCTS.get(words)
     if fmt is None:
         fmt = struct.Struct(f">{words}H")
         if words <= MAX_LENGTH:
             _WORD_STRUCTS[words] = fmt
-    c = sum(fmt.unpack_from(data)) & 0xFFFF
+    c = sum(fmt.unpack_from(buf, start)) & 0xFFFF
     if n & 1:
-        c ^= data[-1]
+        c ^= buf[start + n - 1]
     return c
 
 
@@ -162,17 +166,52 @@ class P2osFrameDecoder:
         frames: list[Frame] = []
         data = memoryview(bytes(chunk))
         step = MAX_FRAME_BYTES
-        # Take a big chunk in slices so the buffer (and each decode's copy) stays small.
+        buf, stats = self._buf, self.stats
+        # Take a big chunk in slices so the buffer stays small. Frames are decoded in place
+        # (_decode_at: decode() of buf[pos:] without copying it); the consumed bytes are
+        # dropped once per slice.
         for offset in range(0, len(data), step):
-            self._buf += data[offset:offset + step]
-            while self._buf:
-                consumed, frame = decode(self._buf, self.stats)
+            buf += data[offset:offset + step]
+            n = len(buf)
+            pos = 0
+            while pos < n:
+                consumed, frame = _decode_at(buf, pos, n, stats)
                 if consumed == 0:
                     break
-                del self._buf[:consumed]
+                pos += consumed
                 if frame is not None:
                     frames.append(frame)
-            if len(self._buf) > self.max_buffer:  # cannot happen with MAX_LENGTH; kept as a guard
-                self.stats["overflow"] += len(self._buf)
-                self._buf.clear()
+            if pos:
+                del buf[:pos]
+            if len(buf) > self.max_buffer:  # cannot happen with MAX_LENGTH; kept as a guard
+                stats["overflow"] += len(buf)
+                buf.clear()
         return frames
+
+
+def _decode_at(buf: bytearray, pos: int, n: int, stats: MutableMapping[str, int]) -> tuple[int, Frame | None]:
+    """:func:`decode` of ``buf[pos:n]`` (same results, same counts), reading ``buf`` in place."""
+    start = buf.find(HEADER, pos)
+    if start < 0:
+        junk = n - pos - (1 if buf[n - 1] == 0xFA else 0)  # a trailing lone FA is kept
+        if junk:
+            _count(stats, "junk_bytes", junk)
+        return junk, None
+    if start > pos:
+        _count(stats, "junk_bytes", start - pos)
+        return start - pos, None
+    if n - pos < 3:
+        return 0, None
+    length = buf[pos + 2]
+    if length < MIN_LENGTH or length > MAX_LENGTH:
+        _count(stats, "bad_length")
+        return 2, None
+    total = length + 3
+    if n - pos < total:
+        return 0, None
+    end = pos + total - 2  # the body is buf[pos + 3:end], the checksum buf[end:end + 2]
+    if _checksum_at(buf, pos + 3, length - 2) != (buf[end] << 8) | buf[end + 1]:
+        _count(stats, "bad_checksum")
+        return 2, None
+    _count(stats, "frames")
+    return total, Frame(buf[pos + 3], bytes(buf[pos + 4:end]))
