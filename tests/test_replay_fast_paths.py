@@ -26,7 +26,7 @@ from firmware_bridge.devices.ads1115 import Ads1115
 from firmware_bridge.devices.crs03 import ADC10_5V, ADC12_5V, ADS1115_4V096, ADS1115_6V144, Crs03Model
 from firmware_bridge.devices.gyro_integrator import GyroIntegrator
 from firmware_bridge.devices.samples import EncoderSample, GyroSample
-from firmware_bridge.errors import DecodeError
+from firmware_bridge.errors import CaptureError, DecodeError
 from firmware_bridge.protocols.p2os_framing import MAX_FRAME_BYTES, P2osFrameDecoder, checksum
 from firmware_bridge.protocols.p2os_framing import decode as p2os_decode
 from firmware_bridge.protocols.p2os_packets import EncoderPacket, MotorSip
@@ -228,6 +228,31 @@ def test_option_layouts_the_fast_path_hands_over(tmp_path):
                      + b"".join(_epb_with_options(1000 + k, bytes([k]) * 5, o) for k, (o, _f, _c) in enumerate(cases)))
     got = [(t, d, f, c) for _i, t, d, f, c, _o in PcapngReader(path).iter_raw()]
     assert got == [(1000 + k, bytes([k]) * 5, f, c) for k, (_o, f, c) in enumerate(cases)]
+
+
+def test_a_run_of_fast_blocks_stops_at_the_first_bad_one(tmp_path):
+    end = struct.pack("<HH", 0, 0)
+    flags = _opt(2, struct.pack("<I", 1))
+    good = [_epb_with_options(2000 + k, bytes([k]) * (3 + k), flags + end if k % 2 else b"") for k in range(4)]
+    stray = bytearray(_epb_with_options(3000, b"xx", flags + end))
+    stray[8:12] = struct.pack("<I", 7)  # interface 7 is not described: skipped with a warning, the run goes on
+    bad = bytearray(_epb_with_options(4000, b"yy", flags + end))
+    bad[-4:] = struct.pack("<I", len(bad) + 4)  # the trailing length disagrees: an error at that block
+    head = shb_block() + idb_block(209, "i2c-1")
+    path = tmp_path / "run.pcapng"
+    path.write_bytes(head + good[0] + good[1] + bytes(stray) + good[2] + good[3] + bytes(bad) + good[0])
+    reader = PcapngReader(path)
+    got = []
+    with pytest.raises(CaptureError) as err:
+        for _i, t, d, f, _c, off in reader.iter_raw():
+            got.append((t, d, f, off))
+    starts = [len(head)]
+    for block in (good[0], good[1], bytes(stray), good[2], good[3]):
+        starts.append(starts[-1] + len(block))
+    assert got == [(2000, b"\x00" * 3, None, starts[0]), (2001, b"\x01" * 4, 1, starts[1]),
+                   (2002, b"\x02" * 5, None, starts[3]), (2003, b"\x03" * 6, 1, starts[4])]
+    assert err.value.offset == starts[5] and "trailing block length" in str(err.value)
+    assert reader.skipped_blocks == 1 and any("interface 7" in w for w in reader.warnings)
 
 
 def test_event_prefix_and_tlv_walk_agree():

@@ -92,8 +92,9 @@ _U32_BE = struct.Struct(">I")
 _STRUCTS = {e: (struct.Struct(e + "II"), struct.Struct(e + "I"), struct.Struct(e + "IIIII"), struct.Struct(e + "HH"))
             for e in "<>"}
 #: per byte order: an EPB's block head and body head in one (type, total, iface, ts_hi, ts_lo, caplen, origlen),
-#: and the usual option run (epb_flags code, length 4, value, then the end option's code and length)
-_EPB_FAST = {e: (struct.Struct(e + "IIIIIII"), struct.Struct(e + "HHIHH")) for e in "<>"}
+#: the usual option run (epb_flags code, length 4, value, then the end option's code and length), and that
+#: run followed by the block trailer (the whole tail of a flags-only EPB in one unpack)
+_EPB_FAST = {e: (struct.Struct(e + "IIIIIII"), struct.Struct(e + "HHIHH"), struct.Struct(e + "HHIHHI")) for e in "<>"}
 
 
 def _pad4(n: int) -> int:
@@ -235,9 +236,39 @@ class PcapngReader:
         head_s, u32_s, epb_s, opt_s = _STRUCTS["<"]
         max_block = self.max_block_bytes
         interfaces = self.interfaces
-        epb_head_s, flags_end_s = _EPB_FAST["<"]
+        epb_head_s, flags_end_s, flags_tail_s = _EPB_FAST["<"]
         while offset < size:
             pos = offset - base
+            if seen_shb:
+                # Fastest path, a run of whole EPBs in the buffer in one of the two layouts the writer
+                # makes: [head 28 | data, padded | flags opt 8 | end opt 4 | trailer 4] or no options
+                # at all. The first block of another shape stops the run; the paths below take it.
+                blen = len(buf)
+                n_if = len(interfaces)
+                while pos + 28 <= blen:
+                    btype_raw, total, iface_id, ts_hi, ts_lo, caplen, _orig = epb_head_s.unpack_from(buf, pos)
+                    if (btype_raw != BLOCK_EPB or total < 32 or total > blen - pos or total & 3
+                            or total > max_block or iface_id >= n_if):
+                        break
+                    data_at = pos + 28
+                    opt = data_at + caplen + (-caplen & 3)
+                    if opt + 16 == pos + total:
+                        code, length, flags, code2, _len2, trailer = flags_tail_s.unpack_from(buf, opt)
+                        if code != OPT_EPB_FLAGS or length != 4 or code2 != OPT_END or trailer != total:
+                            break
+                    elif opt + 4 == pos + total and u32_s.unpack_from(buf, opt)[0] == total:
+                        flags = None
+                    else:
+                        break
+                    iface = interfaces[iface_id]
+                    ts = (ts_hi << 32) | ts_lo
+                    units = iface.units_per_s
+                    yield (iface, ts if units == 1_000_000_000 else ts * 1_000_000_000 // units,
+                           buf[data_at:data_at + caplen], flags, None, offset)
+                    offset += total
+                    pos += total
+                if offset >= size:
+                    break
             avail = len(buf) - pos
             if seen_shb and avail >= 28:
                 # Fast path: a whole, well-formed EPB already in the buffer, flags-only or no options
@@ -292,7 +323,7 @@ class PcapngReader:
                         raise self._error(offset + 8, f"bad byte-order magic 0x{buf[pos + 8:pos + 12].hex()} "
                                                       "in section header")
                     head_s, u32_s, epb_s, opt_s = _STRUCTS[endian]
-                    epb_head_s, flags_end_s = _EPB_FAST[endian]
+                    epb_head_s, flags_end_s, flags_tail_s = _EPB_FAST[endian]
                     seen_shb = True
                     self.interfaces = interfaces = []
                     btype_raw, total = head_s.unpack_from(buf, pos)

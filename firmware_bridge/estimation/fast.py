@@ -85,8 +85,8 @@ class Propagator:
               + self._param_std)
         d = self._d
         d[:N_STATES, :N_STATES] = p
-        out = m.dot(d).dot(m.T)  # ndarray.dot: the least call overhead for 9x17 products
-        out += out.T
+        fpf = m.dot(d).dot(m.T)  # ndarray.dot: the least call overhead for 9x17 products
+        out = fpf + fpf.T  # a new array: ``fpf += fpf.T`` would copy its overlapping operand first
         out *= 0.5
         return out
 
@@ -104,6 +104,6 @@ def scalar_update(p: np.ndarray, u: np.ndarray, s: float, innovation: float) -> 
     """
     k = u / s
     t = np.multiply.outer(k, u - (0.5 * s) * k)
-    t += t.T
-    np.subtract(p, t, out=t)  # P - (t + t^T), into t's storage (no third 9x9 array)
-    return t, k * innovation
+    tt = t + t.T  # a new array: ``t += t.T`` would copy its overlapping operand first
+    np.subtract(p, tt, out=tt)  # P - (t + t^T)
+    return tt, k * innovation
