@@ -52,15 +52,24 @@ def _jsonable(value: Any) -> Any:
 
 
 def to_json_line(record: Mapping[str, Any]) -> str:
-    """One record as a compact JSON line (NaN/inf become null, so every line is valid JSON)."""
-    return json.dumps(record, default=_jsonable, allow_nan=False, separators=(",", ":")) + "\n"
+    """One record as a compact JSON line (NaN/inf become null, so every line is valid JSON).
+
+    Encoded as it is first (the usual record has no NaN: one C-level pass); only
+    when that refuses a NaN or inf is a cleaned copy encoded.
+    """
+    try:
+        return json.dumps(record, default=_jsonable, allow_nan=False, separators=(",", ":")) + "\n"
+    except ValueError:
+        return json.dumps(_clean(record), default=_jsonable, allow_nan=False, separators=(",", ":")) + "\n"
 
 
-def _clean(record: Mapping[str, Any]) -> Any:
+def _clean(record: Any) -> Any:
     if isinstance(record, Mapping):
         return {k: _clean(v) for k, v in record.items()}
     if isinstance(record, (list, tuple)):
         return [_clean(v) for v in record]
+    if hasattr(record, "tolist"):  # numpy arrays and scalars: their NaNs too
+        return _clean(record.tolist())
     return _jsonable(record)
 
 
@@ -103,7 +112,7 @@ class JsonLinesSink(Sink):
             self._fh, self._owns = target, False
 
     def write(self, record: Mapping[str, Any]) -> None:
-        self._fh.write(to_json_line(_clean(record)))
+        self._fh.write(to_json_line(record))
         self.written += 1
 
     def flush(self) -> None:
@@ -175,7 +184,7 @@ class UdpSink(Sink):
 
     def write(self, record: Mapping[str, Any]) -> None:
         try:
-            self._sock.sendto(to_json_line(_clean(record)).encode(), self.address)
+            self._sock.sendto(to_json_line(record).encode(), self.address)
             self.written += 1
         except OSError as exc:  # no listener, network down: count and go on
             self._error(exc)
