@@ -390,3 +390,49 @@ def test_decoder_in_place_equals_the_decode_loop(pieces, cuts):
             and _rule_checksum(p[3:-2]) == (p[-2] << 8 | p[-1])]
     if len(good) == len(pieces):  # nothing but good frames: each one comes out, in order
         assert [(f.type_id, f.payload) for f in got] == [(p[3], p[4:-2]) for p in good]
+
+
+# -- gyro integral ------------------------------------------------------------------------------
+
+
+def _reference_integral(ts: list[float], rs: list[float], t0: float, t1: float) -> tuple[float, int, float]:
+    """Trapezoid over the interpolated ends and the samples inside; closed-interval count; longest gap."""
+    def rate(x: float) -> float:
+        if x <= ts[0]:
+            return rs[0]
+        if x >= ts[-1]:
+            return rs[-1]
+        j = next(i for i in range(len(ts)) if ts[i] > x)
+        w = (x - ts[j - 1]) / (ts[j] - ts[j - 1])
+        return rs[j - 1] + w * (rs[j] - rs[j - 1])
+    pts = [(t0, rate(t0))] + [(a, b) for a, b in zip(ts, rs) if t0 < a < t1] + [(t1, rate(t1))]
+    dpsi = 0.0
+    for (ta, ra), (tb, rb) in zip(pts, pts[1:]):
+        dpsi += 0.5 * (rb + ra) * (tb - ta)
+    n = sum(1 for a in ts if t0 <= a <= t1)
+    before = [a for a in ts if a <= t0]
+    after = [a for a in ts if a >= t1]
+    edges = sorted({*(a for a in ts if t0 < a < t1), before[-1] if before else t0, after[0] if after else t1})
+    gap = max((min(b, t1) - max(a, t0) for a, b in zip(edges, edges[1:])), default=0.0)
+    return dpsi, n, max(gap, 0.0)
+
+
+@settings(max_examples=400, deadline=None)
+@given(st.lists(st.integers(1, 40), min_size=1, max_size=25), st.integers(-10, 600), st.integers(0, 300),
+       st.lists(st.floats(-3.0, 3.0), min_size=25, max_size=25))
+def test_integral_equals_the_trapezoid_rule(steps_ms, t0_ms, span_ms, rates):
+    ts, acc = [], 0
+    for s in steps_ms:
+        acc += s
+        ts.append(acc / 1000.0)
+    rs = rates[:len(ts)]
+    t0, t1 = t0_ms / 1000.0, (t0_ms + span_ms) / 1000.0
+    integ = GyroIntegrator(max_samples=100)
+    for a, b in zip(ts, rs):
+        integ.add(a, b)
+    got = integ.integrate(t0, t1)
+    dpsi, n, gap = _reference_integral(ts, rs, t0, t1)
+    assert got.dpsi_rad == pytest.approx(dpsi, rel=1e-12, abs=1e-15)
+    assert got.n_samples == n
+    assert got.gap_s == pytest.approx(gap, rel=1e-12, abs=1e-15)
+    assert got.complete == (ts[0] <= t0 and t1 <= ts[-1])

@@ -116,13 +116,16 @@ class GyroIntegrator:
         r1, covered1 = self._rate_at(t1_s)
         lo = bisect.bisect_right(t, t0_s)  # first sample strictly after t0
         hi = bisect.bisect_left(t, t1_s)   # first sample at or after t1
-        pts_t = [t0_s, *t[lo:hi], t1_s]
-        pts_r = [r0, *r[lo:hi], r1]
+        # trapezoid over (t0, r0), the samples strictly inside, (t1, r1), summed left to right
         dpsi = 0.0
-        for k in range(1, len(pts_t)):
-            dpsi += 0.5 * (pts_r[k] + pts_r[k - 1]) * (pts_t[k] - pts_t[k - 1])
+        ta, ra = t0_s, r0
+        for k in range(lo, hi):
+            tb, rb = t[k], r[k]
+            dpsi += 0.5 * (rb + ra) * (tb - ta)
+            ta, ra = tb, rb
+        dpsi += 0.5 * (r1 + ra) * (t1_s - ta)
         n_samples = bisect.bisect_right(t, t1_s) - bisect.bisect_left(t, t0_s)
-        gap_s = self._longest_gap(t0_s, t1_s)
+        gap_s = self._longest_gap(t0_s, t1_s, lo, hi)
         complete = covered0 and covered1
         if self.max_gap_s is not None and gap_s > self.max_gap_s:
             complete = False
@@ -130,18 +133,25 @@ class GyroIntegrator:
             self.discard_before(t1_s)
         return GyroIncrement(dpsi, dt_s, n_samples, gap_s, complete)
 
-    def _longest_gap(self, t0_s: float, t1_s: float) -> float:
+    def _longest_gap(self, t0_s: float, t1_s: float, lo: int, hi: int) -> float:
+        """Longest stretch of ``[t0_s, t1_s]`` between consecutive samples (``lo``, ``hi``: the bisections
+        of :meth:`integrate`), each stretch clipped to the interval."""
         t = self._t
         # Sample times bracketing the interval: the last at/before t0 .. the first at/after t1.
-        i0 = max(bisect.bisect_right(t, t0_s) - 1, 0)
-        i1 = min(bisect.bisect_left(t, t1_s), len(t) - 1)
+        i0 = max(lo - 1, 0)
+        i1 = min(hi, len(t) - 1)
         edges = [t0_s] if t[i0] > t0_s else []
         edges += t[i0:i1 + 1]
         if t[i1] < t1_s:
             edges.append(t1_s)
         longest = 0.0
-        for a, b in zip(edges, edges[1:]):
-            longest = max(longest, min(b, t1_s) - max(a, t0_s))
+        a = edges[0]
+        for k in range(1, len(edges)):
+            b = edges[k]
+            g = (t1_s if t1_s < b else b) - (t0_s if t0_s > a else a)  # min(b, t1) - max(a, t0)
+            if g > longest:
+                longest = g
+            a = b
         return longest
 
     def discard_before(self, t_s: float) -> None:
