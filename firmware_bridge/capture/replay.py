@@ -314,6 +314,7 @@ class CaptureReplay:
         self.robot.add_listener(self._on_robot_sample)
         if self.gyro_source is not None:
             self.gyro_source.add_listener(self._on_gyro_sample)
+            self.gyro_source.queue_enabled = False  # as build_station: the staging takes every sample
             if cfg.gyro.source == "gyropac":
                 self.robot.add_listener(self.gyro_source.listener)
         self.bridge: _ReplayBridge | None = None
