@@ -163,3 +163,39 @@ def test_the_rail_check_catches_a_pinned_output_after_the_null_moved():
         counts = ADS1115_6V144.volts_to_counts(volts)
         assert not m.rate_and_saturation(counts)[1] and not m.convert(counts).saturated
     assert m.rate_and_saturation(ADS1115_6V144.volts_to_counts(0.5))[1]  # the negative rail
+
+
+def test_corrupted_gyro_readings_between_good_ones_are_not_covered_yet():
+    # The cause of the 24 h soak's 5 h and 10 h heading NEES of ~57 (seed 1): an I2C "corrupt" window
+    # (3.0 s before the 5 h sample, 3.75 s at 43 s before the 10 h one) flipped bits in the ADS1115
+    # conversion register. A flipped bit turns one 10 ms gyro sample into a wrong rate inside the rails, so
+    # no health check trips; each corrupted increment is a *lone* rejected update A (applied ones between),
+    # the heading follows the corrupted gyro, and P grows by the gyro's noise only: 4-5 deg of error
+    # against a 0.63 deg sigma, which the compass (R inflated for its correlation) pulls back over minutes.
+    # Asserted the other way round, so that a fix is noticed (see the lead's report): owing each lone
+    # rejection y^2 covers it (computed here by the rule), but the same y^2 on the nominal rectangle's
+    # rejections (turn starts, the world's bumps) takes og's mid-route NEES to 2.28, below its band
+    # [2.36, 3.72] (tests/test_paper_claims.py); the corrupted sample has to be caught in the gyro source.
+    # The robot drives straight (truth heading 0); glitches of 0.3-1 deg, random sign, on 8 of 20 ticks.
+    rng = np.random.default_rng(11)
+    nees, nees_owed = [], []
+    for _ in range(200):
+        f = IndirectKalmanFilter(FilterConfig(mode="og"))
+        _straight(f, 20)
+        hit = set(rng.choice(20, size=8, replace=False).tolist())
+        owed_rad2 = 0.0
+        for k in range(20):
+            dpsi = 0.0
+            if k in hit:
+                dpsi = math.radians(rng.uniform(0.3, 1.0)) * rng.choice((-1.0, 1.0))
+            res = f.step_accounted(2.0 + k * DT, DT, 0.02, 0.02, dpsi, None)
+            assert res.updates["A"] == ("rejected" if k in hit else "applied")
+            if k in hit:
+                owed_rad2 += dpsi ** 2  # y = 0 - dpsi: either sensor may have been the wrong one
+        nees.append(res.theta_rad ** 2 / res.cov_pose[2][2])
+        nees_owed.append(res.theta_rad ** 2 / (res.cov_pose[2][2] + owed_rad2))
+    assert abs(res.theta_rad) > 0.0  # the heading followed the glitches
+    assert float(np.mean(nees)) > 20.0  # today: overconfident (1 dof: the mean should be <= 1)
+    # independent glitches of random sign: E[(sum s_i g_i)^2] = sum g_i^2, so with the squares owed each
+    # trial's NEES has mean at most 1 (per-trial std ~1.3: the mean of 200 within 1.3 is 3 sigma)
+    assert float(np.mean(nees_owed)) <= 1.3
