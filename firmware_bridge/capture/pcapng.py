@@ -40,7 +40,6 @@ import os
 import struct
 from collections.abc import Iterator
 from dataclasses import dataclass, field
-from typing import BinaryIO
 
 from firmware_bridge.errors import CaptureError
 
@@ -216,177 +215,176 @@ class PcapngReader:
         The same packets, warnings and errors as iterating :class:`Packet` objects,
         without building one object per packet (replay's hot loop reads this).
         """
-        with open(self.path, "rb") as f:
-            size = os.fstat(f.fileno()).st_size
-            yield from self._iter_file(f, size)
+        return self._iter_file()  # a generator: the file is opened at the first next(), as before
 
-    def _iter_file(self, f: BinaryIO, size: int
-                   ) -> Iterator[tuple[Interface, int, bytes, int | None, str | None, int]]:
-        """Walk the blocks of ``f`` through a read-ahead buffer of ``_CHUNK_BYTES``.
+    def _iter_file(self) -> Iterator[tuple[Interface, int, bytes, int | None, str | None, int]]:
+        """Walk the blocks of the file through a read-ahead buffer of ``_CHUNK_BYTES``.
 
         Enhanced Packet Blocks, nearly every block of a capture, are parsed inline
         (their flags/comment options included); every other block type goes
         through :meth:`_block`. Every length is checked before it is used.
         """
-        offset = 0  # file offset of the block being parsed
-        buf = b""
-        base = 0  # file offset of buf[0]
-        endian = "<"
-        seen_shb = False
-        head_s, u32_s, epb_s, opt_s = _STRUCTS["<"]
-        max_block = self.max_block_bytes
-        interfaces = self.interfaces
-        epb_head_s, flags_end_s, flags_tail_s = _EPB_FAST["<"]
-        while offset < size:
-            pos = offset - base
-            if seen_shb:
-                # Fastest path, a run of whole EPBs in the buffer in one of the two layouts the writer
-                # makes: [head 28 | data, padded | flags opt 8 | end opt 4 | trailer 4] or no options
-                # at all. The first block of another shape stops the run; the paths below take it.
-                blen = len(buf)
-                n_if = len(interfaces)
-                while pos + 28 <= blen:
-                    btype_raw, total, iface_id, ts_hi, ts_lo, caplen, _orig = epb_head_s.unpack_from(buf, pos)
-                    if (btype_raw != BLOCK_EPB or total < 32 or total > blen - pos or total & 3
-                            or total > max_block or iface_id >= n_if):
-                        break
-                    data_at = pos + 28
-                    opt = data_at + caplen + (-caplen & 3)
-                    if opt + 16 == pos + total:
-                        code, length, flags, code2, _len2, trailer = flags_tail_s.unpack_from(buf, opt)
-                        if code != OPT_EPB_FLAGS or length != 4 or code2 != OPT_END or trailer != total:
+        with open(self.path, "rb") as f:
+            size = os.fstat(f.fileno()).st_size
+            offset = 0  # file offset of the block being parsed
+            buf = b""
+            base = 0  # file offset of buf[0]
+            endian = "<"
+            seen_shb = False
+            head_s, u32_s, epb_s, opt_s = _STRUCTS["<"]
+            max_block = self.max_block_bytes
+            interfaces = self.interfaces
+            epb_head_s, flags_end_s, flags_tail_s = _EPB_FAST["<"]
+            while offset < size:
+                pos = offset - base
+                if seen_shb:
+                    # Fastest path, a run of whole EPBs in the buffer in one of the two layouts the writer
+                    # makes: [head 28 | data, padded | flags opt 8 | end opt 4 | trailer 4] or no options
+                    # at all. The first block of another shape stops the run; the paths below take it.
+                    blen = len(buf)
+                    n_if = len(interfaces)
+                    while pos + 28 <= blen:
+                        btype_raw, total, iface_id, ts_hi, ts_lo, caplen, _orig = epb_head_s.unpack_from(buf, pos)
+                        if (btype_raw != BLOCK_EPB or total < 32 or total > blen - pos or total & 3
+                                or total > max_block or iface_id >= n_if):
                             break
-                    elif opt + 4 == pos + total and u32_s.unpack_from(buf, opt)[0] == total:
-                        flags = None
-                    else:
+                        data_at = pos + 28
+                        opt = data_at + caplen + (-caplen & 3)
+                        if opt + 16 == pos + total:
+                            code, length, flags, code2, _len2, trailer = flags_tail_s.unpack_from(buf, opt)
+                            if code != OPT_EPB_FLAGS or length != 4 or code2 != OPT_END or trailer != total:
+                                break
+                        elif opt + 4 == pos + total and u32_s.unpack_from(buf, opt)[0] == total:
+                            flags = None
+                        else:
+                            break
+                        iface = interfaces[iface_id]
+                        ts = (ts_hi << 32) | ts_lo
+                        units = iface.units_per_s
+                        yield (iface, ts if units == 1_000_000_000 else ts * 1_000_000_000 // units,
+                               buf[data_at:data_at + caplen], flags, None, offset)
+                        offset += total
+                        pos += total
+                    if offset >= size:
                         break
+                avail = len(buf) - pos
+                if seen_shb and avail >= 28:
+                    # Fast path: a whole, well-formed EPB already in the buffer, flags-only or no options
+                    # (nearly every block). Anything else falls through to the general walker below,
+                    # which makes the same checks one by one and reports what is wrong.
+                    btype_raw, total, iface_id, ts_hi, ts_lo, caplen, _orig = epb_head_s.unpack_from(buf, pos)
+                    if (btype_raw == BLOCK_EPB and 32 <= total <= avail and not total & 3 and total <= max_block
+                            and u32_s.unpack_from(buf, pos + total - 4)[0] == total):
+                        end = pos + total - 4
+                        data_at = pos + 28
+                        opt = data_at + caplen + (-caplen & 3)
+                        if caplen <= end - data_at and iface_id < len(interfaces):
+                            if opt + 4 > end:  # no options
+                                flags = None
+                            elif opt + 12 <= end:
+                                code, length, flags, code2, _len2 = flags_end_s.unpack_from(buf, opt)
+                                if code != OPT_EPB_FLAGS or length != 4 or code2 != OPT_END:
+                                    flags = -1  # another option layout: the general walker parses it
+                            else:
+                                flags = -1
+                            if flags != -1:
+                                iface = interfaces[iface_id]
+                                ts = (ts_hi << 32) | ts_lo
+                                units = iface.units_per_s
+                                yield (iface, ts if units == 1_000_000_000 else ts * 1_000_000_000 // units,
+                                       buf[data_at:data_at + caplen], flags, None, offset)
+                                offset += total
+                                continue
+                if len(buf) - pos < 8 or (btype := head_s.unpack_from(buf, pos))[1] > len(buf) - pos:
+                    # refill: keep the unparsed tail, append the next chunk (or the whole block)
+                    need = 8 if len(buf) - pos < 8 else head_s.unpack_from(buf, pos)[1]
+                    left = size - base - len(buf)  # never ask for more than the file holds
+                    buf = buf[pos:] + f.read(max(0, min(left, max(_CHUNK_BYTES, min(need, max_block)))))
+                    base, pos = offset, 0
+                    if len(buf) < 8:
+                        self._warn(offset, f"truncated block header ({len(buf)} of 8 bytes); stopped")
+                        return
+                    btype = head_s.unpack_from(buf, 0)
+                btype_raw, total = btype
+                if btype_raw == BLOCK_SHB or not seen_shb:
+                    (btype_le,) = _U32_LE.unpack_from(buf, pos)
+                    if btype_le == BLOCK_SHB:
+                        # The byte order is known only from the SHB's magic, after the length field.
+                        if len(buf) - pos < 12:
+                            self._warn(offset, "truncated section header; stopped")
+                            return
+                        if _U32_LE.unpack_from(buf, pos + 8)[0] == BYTE_ORDER_MAGIC:
+                            endian = "<"
+                        elif _U32_BE.unpack_from(buf, pos + 8)[0] == BYTE_ORDER_MAGIC:
+                            endian = ">"
+                        else:
+                            raise self._error(offset + 8, f"bad byte-order magic 0x{buf[pos + 8:pos + 12].hex()} "
+                                                          "in section header")
+                        head_s, u32_s, epb_s, opt_s = _STRUCTS[endian]
+                        epb_head_s, flags_end_s, flags_tail_s = _EPB_FAST[endian]
+                        seen_shb = True
+                        self.interfaces = interfaces = []
+                        btype_raw, total = head_s.unpack_from(buf, pos)
+                    elif not seen_shb:
+                        raise self._error(0, f"not a pcapng file (first block type 0x{btype_le:08x}, "
+                                             f"expected section header 0x{BLOCK_SHB:08x})")
+                if total < 12 or total % 4:
+                    raise self._error(offset, f"bad block length {total} (block type 0x{btype_raw:08x})")
+                if total > max_block:
+                    raise self._error(offset, f"block length {total} exceeds the {max_block}-byte cap")
+                if offset + total > size:
+                    self._warn(offset, f"last block truncated ({size - offset} of {total} bytes); stopped")
+                    return
+                if len(buf) - pos < total:  # file shrank under us
+                    self._warn(offset, "block truncated while reading; stopped")
+                    return
+                end = pos + total - 4  # the body is buf[pos + 8:end]
+                (trailer,) = u32_s.unpack_from(buf, end)
+                if trailer != total:
+                    raise self._error(offset, f"trailing block length {trailer} != leading {total}")
+                if btype_raw == BLOCK_EPB and total >= 32:
+                    # EPB body: iface, ts_high, ts_low, caplen, origlen, data, options
+                    iface_id, ts_hi, ts_lo, caplen, _orig = epb_s.unpack_from(buf, pos + 8)
+                    data_at = pos + 28
+                    if caplen > end - data_at:
+                        raise self._error(offset, f"captured length {caplen} exceeds the block body")
+                    if iface_id >= len(interfaces):
+                        self._warn(offset, f"packet names interface {iface_id}, which is not described; skipped")
+                        self.skipped_blocks += 1
+                        offset += total
+                        continue
                     iface = interfaces[iface_id]
+                    data = buf[data_at:data_at + caplen]
+                    flags = comment = None
+                    opt = data_at + caplen + (-caplen & 3)
+                    seen_flags = seen_comment = False
+                    while opt + 4 <= end:
+                        code, length = opt_s.unpack_from(buf, opt)
+                        opt += 4
+                        if code == OPT_END:
+                            break
+                        if opt + length > end:
+                            self._warn(offset, f"option {code} runs past the block end; options ignored")
+                            break
+                        if code == OPT_EPB_FLAGS and not seen_flags:
+                            seen_flags = True
+                            if length == 4:
+                                (flags,) = u32_s.unpack_from(buf, opt)
+                        elif code == OPT_COMMENT and not seen_comment:
+                            seen_comment = True
+                            comment = buf[opt:opt + length].decode("utf-8", "replace")
+                        opt += length + (-length & 3)
                     ts = (ts_hi << 32) | ts_lo
                     units = iface.units_per_s
                     yield (iface, ts if units == 1_000_000_000 else ts * 1_000_000_000 // units,
-                           buf[data_at:data_at + caplen], flags, None, offset)
-                    offset += total
-                    pos += total
-                if offset >= size:
-                    break
-            avail = len(buf) - pos
-            if seen_shb and avail >= 28:
-                # Fast path: a whole, well-formed EPB already in the buffer, flags-only or no options
-                # (nearly every block). Anything else falls through to the general walker below,
-                # which makes the same checks one by one and reports what is wrong.
-                btype_raw, total, iface_id, ts_hi, ts_lo, caplen, _orig = epb_head_s.unpack_from(buf, pos)
-                if (btype_raw == BLOCK_EPB and 32 <= total <= avail and not total & 3 and total <= max_block
-                        and u32_s.unpack_from(buf, pos + total - 4)[0] == total):
-                    end = pos + total - 4
-                    data_at = pos + 28
-                    opt = data_at + caplen + (-caplen & 3)
-                    if caplen <= end - data_at and iface_id < len(interfaces):
-                        if opt + 4 > end:  # no options
-                            flags = None
-                        elif opt + 12 <= end:
-                            code, length, flags, code2, _len2 = flags_end_s.unpack_from(buf, opt)
-                            if code != OPT_EPB_FLAGS or length != 4 or code2 != OPT_END:
-                                flags = -1  # another option layout: the general walker parses it
-                        else:
-                            flags = -1
-                        if flags != -1:
-                            iface = interfaces[iface_id]
-                            ts = (ts_hi << 32) | ts_lo
-                            units = iface.units_per_s
-                            yield (iface, ts if units == 1_000_000_000 else ts * 1_000_000_000 // units,
-                                   buf[data_at:data_at + caplen], flags, None, offset)
-                            offset += total
-                            continue
-            if len(buf) - pos < 8 or (btype := head_s.unpack_from(buf, pos))[1] > len(buf) - pos:
-                # refill: keep the unparsed tail, append the next chunk (or the whole block)
-                need = 8 if len(buf) - pos < 8 else head_s.unpack_from(buf, pos)[1]
-                left = size - base - len(buf)  # never ask for more than the file holds
-                buf = buf[pos:] + f.read(max(0, min(left, max(_CHUNK_BYTES, min(need, max_block)))))
-                base, pos = offset, 0
-                if len(buf) < 8:
-                    self._warn(offset, f"truncated block header ({len(buf)} of 8 bytes); stopped")
-                    return
-                btype = head_s.unpack_from(buf, 0)
-            btype_raw, total = btype
-            if btype_raw == BLOCK_SHB or not seen_shb:
-                (btype_le,) = _U32_LE.unpack_from(buf, pos)
-                if btype_le == BLOCK_SHB:
-                    # The byte order is known only from the SHB's magic, after the length field.
-                    if len(buf) - pos < 12:
-                        self._warn(offset, "truncated section header; stopped")
-                        return
-                    if _U32_LE.unpack_from(buf, pos + 8)[0] == BYTE_ORDER_MAGIC:
-                        endian = "<"
-                    elif _U32_BE.unpack_from(buf, pos + 8)[0] == BYTE_ORDER_MAGIC:
-                        endian = ">"
-                    else:
-                        raise self._error(offset + 8, f"bad byte-order magic 0x{buf[pos + 8:pos + 12].hex()} "
-                                                      "in section header")
-                    head_s, u32_s, epb_s, opt_s = _STRUCTS[endian]
-                    epb_head_s, flags_end_s, flags_tail_s = _EPB_FAST[endian]
-                    seen_shb = True
-                    self.interfaces = interfaces = []
-                    btype_raw, total = head_s.unpack_from(buf, pos)
-                elif not seen_shb:
-                    raise self._error(0, f"not a pcapng file (first block type 0x{btype_le:08x}, "
-                                         f"expected section header 0x{BLOCK_SHB:08x})")
-            if total < 12 or total % 4:
-                raise self._error(offset, f"bad block length {total} (block type 0x{btype_raw:08x})")
-            if total > max_block:
-                raise self._error(offset, f"block length {total} exceeds the {max_block}-byte cap")
-            if offset + total > size:
-                self._warn(offset, f"last block truncated ({size - offset} of {total} bytes); stopped")
-                return
-            if len(buf) - pos < total:  # file shrank under us
-                self._warn(offset, "block truncated while reading; stopped")
-                return
-            end = pos + total - 4  # the body is buf[pos + 8:end]
-            (trailer,) = u32_s.unpack_from(buf, end)
-            if trailer != total:
-                raise self._error(offset, f"trailing block length {trailer} != leading {total}")
-            if btype_raw == BLOCK_EPB and total >= 32:
-                # EPB body: iface, ts_high, ts_low, caplen, origlen, data, options
-                iface_id, ts_hi, ts_lo, caplen, _orig = epb_s.unpack_from(buf, pos + 8)
-                data_at = pos + 28
-                if caplen > end - data_at:
-                    raise self._error(offset, f"captured length {caplen} exceeds the block body")
-                if iface_id >= len(interfaces):
-                    self._warn(offset, f"packet names interface {iface_id}, which is not described; skipped")
-                    self.skipped_blocks += 1
-                    offset += total
-                    continue
-                iface = interfaces[iface_id]
-                data = buf[data_at:data_at + caplen]
-                flags = comment = None
-                opt = data_at + caplen + (-caplen & 3)
-                seen_flags = seen_comment = False
-                while opt + 4 <= end:
-                    code, length = opt_s.unpack_from(buf, opt)
-                    opt += 4
-                    if code == OPT_END:
-                        break
-                    if opt + length > end:
-                        self._warn(offset, f"option {code} runs past the block end; options ignored")
-                        break
-                    if code == OPT_EPB_FLAGS and not seen_flags:
-                        seen_flags = True
-                        if length == 4:
-                            (flags,) = u32_s.unpack_from(buf, opt)
-                    elif code == OPT_COMMENT and not seen_comment:
-                        seen_comment = True
-                        comment = buf[opt:opt + length].decode("utf-8", "replace")
-                    opt += length + (-length & 3)
-                ts = (ts_hi << 32) | ts_lo
-                units = iface.units_per_s
-                yield (iface, ts if units == 1_000_000_000 else ts * 1_000_000_000 // units,
-                       data, flags, comment, offset)
-            else:
-                body = buf[pos + 8:end]
-                pkt = self._block(btype_raw, body, endian, offset)
-                interfaces = self.interfaces
-                if pkt is not None:
-                    yield (pkt.interface, pkt.t_ns, pkt.data, pkt.flags, pkt.comment, pkt.offset)
-            offset += total
+                           data, flags, comment, offset)
+                else:
+                    body = buf[pos + 8:end]
+                    pkt = self._block(btype_raw, body, endian, offset)
+                    interfaces = self.interfaces
+                    if pkt is not None:
+                        yield (pkt.interface, pkt.t_ns, pkt.data, pkt.flags, pkt.comment, pkt.offset)
+                offset += total
 
     def _parse_options(self, body: bytes, start: int, endian: str, offset: int) -> dict[int, bytes]:
         opts: dict[int, bytes] = {}
