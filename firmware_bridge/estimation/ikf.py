@@ -171,6 +171,7 @@ class IndirectKalmanFilter:
         self._last_innovation = math.nan
         self.counts = {"A_applied": 0, "A_rejected": 0, "B_applied": 0, "B_rejected": 0, "B_resets": 0}
         self.last_rejected_a_rad = math.nan  # the innovation of the newest rejected update A
+        self.last_rejected_a_s = math.nan  # and its innovation variance S
         self._last_rates = (0.0, 0.0)  # (speed m/s, yaw rate rad/s) of the newest increment (gap bounds)
         self._rejected_run = unobserved.RejectionRun()  # rejected updates A since the last applied one
 
@@ -234,6 +235,7 @@ class IndirectKalmanFilter:
                     upd_a = "rejected"
                     self.counts["A_rejected"] += 1
                     self.last_rejected_a_rad = y
+                    self.last_rejected_a_s = s
                     self.nav.theta_rad -= y
                     self.P[2, 2] += noise.gyro_arw_rad_per_rtsec ** 2 * dt_s
         if self._b_on:
@@ -310,8 +312,8 @@ class IndirectKalmanFilter:
         ``gap_s``: seconds before this increment's start that no increment covers (the
         encoder reference was reset): the pose block of the last increment's speed and
         yaw rate over ``gap_s`` is added first. After a rejected update A the block of
-        its innovation is added, and when the gyro is unavailable at the end of a run of rejections
-        the heading variance that run owes (:class:`.unobserved.RejectionRun`). The equations of :meth:`step` (shared with the batched
+        its innovation is added ((|y| - sqrt(gate * S))^2 on the heading, (lever*y)^2 on the position), and when the
+        gyro is unavailable at the end of a run of rejections the rest of the heading variance that run owes (:class:`.unobserved.RejectionRun`). The equations of :meth:`step` (shared with the batched
         filter) are unchanged; this is the bridge's entry point.
         """
         noise = self.config.noise
@@ -319,11 +321,12 @@ class IndirectKalmanFilter:
             self.inflate_pose(unobserved.gap_inflation(gap_s, *self._last_rates))
         upd_a, upd_b, nis_a, nis_b = self.advance(t_s, dt_s, d_left_m, d_right_m, dpsi_rad, compass_heading_rad)
         if upd_a == "rejected":
-            # a bump: the gyro saw it, the heading that followed it is right; if the gyro is found
-            # faulty before an update A applies again, the heading owes what the run took on
+            # the heading followed the gyro: right after a bump, wrong by y after a corrupted gyro reading;
+            # it owes the disagreement beyond the gate squared now, and the rest of the run's summed
+            # error if the gyro is then found faulty
             y = self.last_rejected_a_rad
-            self._rejected_run.rejected(y)
-            self.inflate_pose(unobserved.rejected_a_inflation(y, noise.bump_lever_arm_m))
+            owed = self._rejected_run.rejected(y, math.sqrt(self.config.gate_a_chi2 * self.last_rejected_a_s))
+            self.inflate_pose(unobserved.rejected_a_inflation(y, noise.bump_lever_arm_m, owed))
         elif upd_a == "applied":
             self._rejected_run.applied()
         elif upd_a == "skipped":  # the gyro is unavailable: a run of rejections before it was the fault's

@@ -16,8 +16,10 @@ Where the numbers come from (``/shared/protocols`` notes, seed paper Table 1):
   (1/128 mm) adds ~5e-12 m^2 per increment, negligible. (It was 1e-5, ten times
   the world's slip: odometry's NEES then sat at 0.6, far below its band.) Bumps
   (a 0.5 deg heading kick per 50 m) are not in this figure: update A's gate
-  catches them, the heading follows the gyro over that interval, and the
-  position variance grows by ``(bump_lever_arm_m * kick)^2`` (the shove no sensor
+  catches them, the heading follows the gyro over that interval, the heading
+  variance grows by the disagreement beyond the gate squared (a corrupted gyro
+  reading is rejected the same way, and then the gyro was the wrong one) and the
+  position variance by ``(bump_lever_arm_m * kick)^2`` (the shove no sensor
   sees; ``estimation/unobserved.py``).
 * Compass deviation, measured (24-hour-soak diagnosis): with the emulated
   deviation (offset captured at start, residual one-cycle deviation of up to

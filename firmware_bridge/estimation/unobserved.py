@@ -8,13 +8,23 @@ error instead of the NEES reporting it later::
 
     rejected update A (|z1| beyond the gate: the encoders and the gyro disagree by y)
         the heading followed the gyro over the interval. After a bump that is right
-        (the gyro saw the kick, the encoders did not). If instead the gyro's health
-        check trips during the run of rejections (no applied update A in between;
-        the gyro found stale, stuck or saturated), the run was the fault's: the
-        gyro was stuck at a rate or pinned before the check caught it, and the
-        heading error taken on over the run goes into the heading; the errors of
-        one faulty gyro add up (one sign), so it is their sum, not a sum of squares
-        (:class:`RejectionRun`):
+        (the gyro saw the kick, the encoders did not); after a gyro reading the bus
+        corrupted (an I2C bit flip in the ADC's conversion register: no checksum, and
+        a flipped low bit stays inside the rails, so no health check trips) it is the
+        gyro that is wrong by y. One tick cannot tell the two apart (both are a lone
+        rejection between applied ones), so the heading's error is up to |y| either way.
+        Up to the gate, sqrt(chi2_A * S_A), the disagreement is what the model's own noise
+        explains (had it been fused, the fused variance would cover it: the few marginal
+        rejections at turn starts); what lies beyond is owed:
+            var(theta) += (|y| - sqrt(chi2_A * S_A))^2
+        (independent glitches of random sign add as their squares: the soak's 5 h and
+        10 h heading NEES of 57 were a 3 s window of corrupted ADC reads whose 0.1-1 deg
+        errors the heading followed while P grew by the gyro's noise alone). If the
+        gyro's health check trips during the run of rejections (no applied update A
+        in between; the gyro found stale, stuck or saturated), the run was the fault's:
+        the gyro was stuck at a rate or pinned before the check caught it, and the
+        errors of one faulty gyro add up (one sign), so the run owes their sum squared,
+        not the sum of squares (:class:`RejectionRun`):
             var(theta) += (y_1 + ... + y_k)^2 - what the run already added
         a bump that turned the robot by y about a contact point up to a lever arm
         r from the centre (r = bump_lever_arm_m, half the wheelbase: a wheel
@@ -47,8 +57,8 @@ def _diag(pos_var_m2: float, heading_var_rad2: float) -> PoseBlock:
 def rejected_a_inflation(innovation_rad: float, lever_arm_m: float, heading_var_rad2: float = 0.0) -> PoseBlock:
     """The pose block after update A was rejected with innovation ``y`` (rad).
 
-    ``heading_var_rad2``: what a run of rejections owes the heading (:meth:`RejectionRun.rejected`;
-    0 for a lone rejection, a bump).
+    ``heading_var_rad2``: what the heading is owed (:meth:`RejectionRun.rejected`: the excess squared;
+    :meth:`RejectionRun.gyro_lost`: the rest of a faulty gyro's run).
     """
     if not (math.isfinite(innovation_rad) and math.isfinite(lever_arm_m) and lever_arm_m >= 0.0
             and math.isfinite(heading_var_rad2) and heading_var_rad2 >= 0.0):
@@ -61,9 +71,12 @@ def rejected_a_inflation(innovation_rad: float, lever_arm_m: float, heading_var_
 class RejectionRun:
     """Rejected updates A in a row (no applied one in between) and the heading variance they owe.
 
-    The run is owed to the heading only once the gyro's own health check confirms a fault
-    (:meth:`gyro_lost`: the next tick finds the gyro stale, stuck or saturated): a bump, or the
-    few small rejections at the start of a turn, end with an applied update A instead.
+    Each rejection owes the heading the square of its disagreement beyond the gate (:meth:`rejected`:
+    either sensor may have been the wrong one). Once the gyro's own health check confirms a fault (:meth:`gyro_lost`: the next
+    tick finds the gyro stale, stuck or saturated) the run owes the square of its summed
+    disagreement (one faulty gyro's errors share a sign), less what its rejections already added.
+    A bump, a corrupted reading or the few small rejections at the start of a turn end with an
+    applied update A instead.
     """
 
     __slots__ = ("n", "sum_rad", "covered_rad2")
@@ -73,10 +86,18 @@ class RejectionRun:
         self.sum_rad = 0.0
         self.covered_rad2 = 0.0
 
-    def rejected(self, innovation_rad: float) -> None:
-        """Count one rejection (the heading followed the gyro by ``-innovation_rad``)."""
+    def rejected(self, innovation_rad: float, explained_rad: float = 0.0) -> float:
+        """Count one rejection (the heading followed the gyro by ``-innovation_rad``); the heading
+        variance it owes now: the part of the disagreement the model's noise does not explain,
+        ``(|y| - explained_rad)^2`` (``explained_rad``: the gate's ``sqrt(chi2 * S)``, 0 for all of it)."""
+        if not (math.isfinite(explained_rad) and explained_rad >= 0.0):
+            raise ValueError(f"explained_rad must be a finite number >= 0, got {explained_rad!r}")
+        excess = max(0.0, abs(innovation_rad) - explained_rad)
+        owed = excess * excess
         self.n += 1
         self.sum_rad += innovation_rad
+        self.covered_rad2 += owed
+        return owed
 
     def gyro_lost(self) -> float:
         """The gyro is unavailable during a run: the heading variance owed now (0 without a run)."""
