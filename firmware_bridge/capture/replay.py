@@ -407,8 +407,13 @@ class CaptureReplay:
             gq = self._gyro_q
             k = min(len(gq), int(ev.get("gyro_n", 0)) - self.gyro_feed.received)
             if k > 0:  # the samples the live tick had: the oldest k staged, in order
-                popleft = gq.popleft
-                self.gyro_feed.push_many([popleft() for _ in range(k)])
+                if k == len(gq):  # all of them (nearly every tick): one copy, no popleft per sample
+                    batch = list(gq)
+                    gq.clear()
+                else:
+                    popleft = gq.popleft
+                    batch = [popleft() for _ in range(k)]
+                self.gyro_feed.push_many(batch)
         if self.compass_feed is not None:
             n = int(ev.get("comp_n", 0))
             comp = ev.get("comp")
