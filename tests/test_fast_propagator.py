@@ -79,3 +79,19 @@ def test_scalar_update_equals_the_joseph_form_and_leaves_its_input_alone():
     np.testing.assert_allclose(dx, k * 0.003, rtol=1e-15)
     assert np.array_equal(new_p, new_p.T)
     assert np.array_equal(p, before)  # the caller's P is not written
+
+
+def test_predict_alternating_kinds_on_one_propagator_matches_each_dense_step():
+    rng = np.random.default_rng(5)
+    noise = NoiseConfig()
+    prop = Propagator(noise.parameter_rw_var_per_s())
+    p = _spd(rng)
+    for kind in (KIND_ODOMETRY, KIND_ODOMETRY_NO_GYRO, KIND_ODOMETRY, KIND_GYRO_HEADING, KIND_ODOMETRY_NO_GYRO):
+        inc = _inc(kind, 0.1, rng)
+        prop.set_dt(0.1)
+        fast = prop.predict(p, kind, model.transition_entries(inc), model.noise_entries(inc),
+                            model.noise_variances(inc, noise))
+        f = model.transition_matrix(inc)
+        ref = f @ p @ f.T + model.process_noise(inc, noise)
+        np.testing.assert_allclose(fast, ref, rtol=0, atol=1e-12 * max(1.0, np.abs(ref).max()))
+        p = fast

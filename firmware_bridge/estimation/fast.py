@@ -46,8 +46,8 @@ _N_COLS = N_STATES + _N_NOISE + len(PARAM_ROWS)
 class Propagator:
     """Work arrays for ``P' = F P F^T + Q`` with F and Q given by their sparse entries.
 
-    Per kind, one template of ``M`` holds the identity block and zeros; each step
-    writes F's entries, the scaled noise columns and the parameter noise
+    Per kind, one work array ``M`` holds the identity block and zeros; each step
+    overwrites F's entries, the scaled noise columns and the parameter noise
     ``sqrt(q * dt)`` (recomputed only when ``dt`` changes) through one precomputed
     array of flat indices into ``M``.
     """
@@ -79,7 +79,7 @@ class Propagator:
     def predict(self, p: np.ndarray, kind: int, f_values: tuple[float, ...], g_values: tuple[float, ...],
                 noise_var: tuple[float, float, float]) -> np.ndarray:
         """Return ``F P F^T + Q`` (a new array, exactly symmetric). Call :meth:`set_dt` first."""
-        m = self._templates[kind].copy()
+        m = self._templates[kind]  # the work array: every step writes the same entries, the rest is fixed
         std = (math.sqrt(noise_var[0]), math.sqrt(noise_var[1]), math.sqrt(noise_var[2]))
         m.put(self._flat[kind], f_values + tuple([v * std[c] for c, v in zip(self._gcol[kind], g_values)])
               + self._param_std)
