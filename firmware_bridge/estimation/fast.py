@@ -34,10 +34,14 @@ import math
 
 import numpy as np
 
+from . import compiled
 from .model import F_PATTERN, G_PATTERN, PARAM_ROWS
 from .state import N_STATES
 
-__all__ = ["Propagator", "scalar_update"]
+__all__ = ["Propagator", "scalar_update", "scalar_update_numpy", "COMPILED"]
+
+#: the compiled kernels of :mod:`.compiled` are used (numba importable and not disabled)
+COMPILED = compiled.AVAILABLE
 
 _N_NOISE = 3
 _N_COLS = N_STATES + _N_NOISE + len(PARAM_ROWS)
@@ -52,9 +56,11 @@ class Propagator:
     array of flat indices into ``M``.
     """
 
-    __slots__ = ("_templates", "_flat", "_gcol", "_d", "_rates", "_dt_s", "_param_std")
+    __slots__ = ("_templates", "_flat", "_gcol", "_d", "_rates", "_dt_s", "_param_std", "compiled")
 
-    def __init__(self, param_rw_var_per_s: tuple[float, ...]) -> None:
+    def __init__(self, param_rw_var_per_s: tuple[float, ...], *, use_compiled: bool | None = None) -> None:
+        #: the product in one compiled call (:mod:`.compiled`), else the numpy products
+        self.compiled = COMPILED if use_compiled is None else bool(use_compiled and COMPILED)
         if len(param_rw_var_per_s) != len(PARAM_ROWS):
             raise ValueError(f"need {len(PARAM_ROWS)} parameter random-walk rates")
         self._rates = tuple(float(r) for r in param_rw_var_per_s)
@@ -83,6 +89,8 @@ class Propagator:
         std = (math.sqrt(noise_var[0]), math.sqrt(noise_var[1]), math.sqrt(noise_var[2]))
         m.put(self._flat[kind], f_values + tuple([v * std[c] for c, v in zip(self._gcol[kind], g_values)])
               + self._param_std)
+        if self.compiled:
+            return compiled.predict_kernel(p, m)
         d = self._d
         d[:N_STATES, :N_STATES] = p
         fpf = m.dot(d).dot(m.T)  # ndarray.dot: the least call overhead for 9x17 products
@@ -100,8 +108,18 @@ class Propagator:
 def scalar_update(p: np.ndarray, u: np.ndarray, s: float, innovation: float) -> tuple[np.ndarray, np.ndarray]:
     """Joseph-form scalar update from ``u = P h^T (+ C)`` and ``s = h P h^T + R``.
 
-    Returns the updated covariance and the error-state estimate ``K * innovation``.
+    Returns the updated covariance and the error-state estimate ``K * innovation``
+    (compiled when :data:`COMPILED`: the same element-wise operations in the same
+    order as :func:`scalar_update_numpy`, so the same floats).
     """
+    if COMPILED:
+        return compiled.scalar_update_kernel(p, u, s, innovation)
+    return scalar_update_numpy(p, u, s, innovation)
+
+
+def scalar_update_numpy(p: np.ndarray, u: np.ndarray, s: float, innovation: float
+                        ) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`scalar_update` as numpy expressions (the path without numba)."""
     k = u / s
     t = np.multiply.outer(k, u - (0.5 * s) * k)
     tt = t + t.T  # a new array: ``t += t.T`` would copy its overlapping operand first

@@ -1,0 +1,95 @@
+"""Compiled kernels (numba) for the covariance arithmetic of one IKF step.
+
+A 9-state step is a few thousand flops; through numpy it is some thirty small
+array calls of a microsecond or more each, so the call overhead, not the
+arithmetic, is the cost. These kernels do the same algebra as the numpy
+expressions in :mod:`.fast` (``M D M^T`` and the one-outer-product Joseph
+update) in one call each. The sums run in another order than numpy's BLAS
+calls, so results agree to rounding (tests: 1e-12 against the numpy path and
+the dense reference), not bit for bit.
+
+``AVAILABLE`` is False when numba cannot be imported (a platform without
+wheels): :mod:`.fast` then keeps its numpy path. ``FIRMWARE_BRIDGE_NO_JIT=1``
+forces the numpy path (to compare, or to debug). Compiled code is cached next
+to this file (``cache=True``), so a process compiles only once per machine.
+"""
+
+from __future__ import annotations
+
+import os
+
+import numpy as np
+
+__all__ = ["AVAILABLE", "predict_kernel", "scalar_update_kernel"]
+
+AVAILABLE = False
+predict_kernel = None
+scalar_update_kernel = None
+
+if os.environ.get("FIRMWARE_BRIDGE_NO_JIT", "") not in ("1", "true", "yes"):
+    try:
+        import numba
+    except ImportError:  # no wheel for this platform: the numpy path serves
+        numba = None
+    if numba is not None:
+        _jit = numba.njit(cache=True, nogil=True, fastmath=False, error_model="numpy")
+
+        @_jit
+        def _predict(p: np.ndarray, m: np.ndarray) -> np.ndarray:  # pragma: no cover - compiled
+            """``F P F^T + N N^T`` with ``M = [F | N]`` (9 x n), exactly symmetric."""
+            ns = p.shape[0]
+            nc = m.shape[1]
+            a = np.empty((ns, ns))
+            for i in range(ns):  # A = F P
+                for j in range(ns):
+                    acc = 0.0
+                    for k in range(ns):
+                        fik = m[i, k]
+                        if fik != 0.0:
+                            acc += fik * p[k, j]
+                    a[i, j] = acc
+            out = np.empty((ns, ns))
+            for i in range(ns):  # A F^T + N N^T, upper triangle, mirrored
+                for j in range(i, ns):
+                    acc = 0.0
+                    for k in range(ns):
+                        fjk = m[j, k]
+                        if fjk != 0.0:
+                            acc += a[i, k] * fjk
+                    acc2 = 0.0
+                    for k in range(ns):  # the lower half, for the same symmetrisation as numpy's path
+                        fik = m[i, k]
+                        if fik != 0.0:
+                            acc2 += a[j, k] * fik
+                    q = 0.0
+                    for k in range(ns, nc):
+                        q += m[i, k] * m[j, k]
+                    v = 0.5 * ((acc + q) + (acc2 + q))
+                    out[i, j] = v
+                    out[j, i] = v
+            return out
+
+        @_jit
+        def _scalar_update(p: np.ndarray, u: np.ndarray, s: float, innovation: float
+                           ) -> tuple[np.ndarray, np.ndarray]:  # pragma: no cover - compiled
+            """``P - (t + t^T)``, ``t = K (u - s K / 2)^T``, ``K = u / s``; and ``K * innovation``."""
+            n = p.shape[0]
+            k = np.empty(n)
+            w = np.empty(n)
+            dx = np.empty(n)
+            half_s = 0.5 * s
+            for i in range(n):
+                k[i] = u[i] / s
+                w[i] = u[i] - half_s * k[i]
+                dx[i] = k[i] * innovation
+            out = np.empty((n, n))
+            for i in range(n):
+                for j in range(i, n):
+                    v = p[i, j] - (k[i] * w[j] + k[j] * w[i])
+                    out[i, j] = v
+                    out[j, i] = v
+            return out, dx
+
+        predict_kernel = _predict
+        scalar_update_kernel = _scalar_update
+        AVAILABLE = True
