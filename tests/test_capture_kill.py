@@ -60,7 +60,9 @@ def test_sigkilled_run_capture_opens_in_tshark_and_replays(tmp_path):
     try:
         for status in _status_lines(proc, time.monotonic() + 60):
             written = status.get("capture", {}).get("bytes", 0)
-            if status["bridge"]["ticks"] > 0 and written > last_bytes:
+            # a flush counts once 5 ticks have run: it carries their tick events, so the replay
+            # and the live output share at least 3 ticks however the flushes fall
+            if status["bridge"]["ticks"] >= 5 and written > last_bytes:
                 flushed_with_ticks += 1
             last_bytes = written
             if flushed_with_ticks >= 3:
