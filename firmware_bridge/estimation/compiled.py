@@ -11,7 +11,9 @@ the dense reference), not bit for bit.
 ``AVAILABLE`` is False when numba cannot be imported (a platform without
 wheels): :mod:`.fast` then keeps its numpy path. ``FIRMWARE_BRIDGE_NO_JIT=1``
 forces the numpy path (to compare, or to debug). Compiled code is cached next
-to this file (``cache=True``), so a process compiles only once per machine.
+to this file (``cache=True``), so a machine compiles once; loading it still
+costs a process about half a second at the first call, so :func:`warm` is
+called when a filter is built, before any tick runs.
 """
 
 from __future__ import annotations
@@ -20,11 +22,23 @@ import os
 
 import numpy as np
 
-__all__ = ["AVAILABLE", "predict_kernel", "scalar_update_kernel"]
+__all__ = ["AVAILABLE", "predict_kernel", "scalar_update_kernel", "warm"]
 
 AVAILABLE = False
 predict_kernel = None
 scalar_update_kernel = None
+_warm = False
+
+
+def warm() -> None:
+    """Load (or compile) the kernels now: the first call costs about half a second, which
+    must not fall on the first tick. Filters call it when they are built; idempotent."""
+    global _warm
+    if AVAILABLE and not _warm:
+        p = np.eye(9)
+        predict_kernel(p, np.zeros((9, 17)))
+        scalar_update_kernel(p, np.ones(9), 2.0, 0.0)
+        _warm = True
 
 if os.environ.get("FIRMWARE_BRIDGE_NO_JIT", "") not in ("1", "true", "yes"):
     try:

@@ -61,6 +61,8 @@ class Propagator:
     def __init__(self, param_rw_var_per_s: tuple[float, ...], *, use_compiled: bool | None = None) -> None:
         #: the product in one compiled call (:mod:`.compiled`), else the numpy products
         self.compiled = COMPILED if use_compiled is None else bool(use_compiled and COMPILED)
+        if COMPILED:
+            compiled.warm()  # scalar_update is compiled too, whatever this propagator uses
         if len(param_rw_var_per_s) != len(PARAM_ROWS):
             raise ValueError(f"need {len(PARAM_ROWS)} parameter random-walk rates")
         self._rates = tuple(float(r) for r in param_rw_var_per_s)
