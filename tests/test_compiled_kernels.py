@@ -91,3 +91,46 @@ def test_compiled_predict_carries_a_nan_in_p_to_the_output():
     out = prop.predict(p, KIND_ODOMETRY, model.transition_entries(inc), model.noise_entries(inc),
                        model.noise_variances(inc, noise))
     assert not np.isfinite(out).all()
+
+
+def test_compiled_update_a_vector_equals_p_h_plus_c_and_h_p_h():
+    rng = np.random.default_rng(9)
+    for _ in range(50):
+        p = _spd(rng)
+        h5 = rng.normal(size=5)
+        c4 = rng.normal(size=4) * 1e-4
+        u, hph = compiled.update_a_vector_kernel(p, *h5, *c4)
+        h = np.zeros(9)
+        h[[3, 4, 5, 7, 8]] = h5
+        c = np.zeros(9)
+        c[[0, 1, 2, 6]] = c4
+        np.testing.assert_allclose(u, p @ h + c, rtol=0, atol=1e-15)
+        assert hph == pytest.approx(float(h @ p @ h), rel=1e-13)
+
+
+def test_filter_runs_equal_with_and_without_the_kernels(monkeypatch):
+    """A whole ogc run (predict, update A with its correlation term, update B, gates, feedback)
+    through the compiled kernels and through the numpy path agree to rounding."""
+    from firmware_bridge.estimation.ikf import FilterConfig, IndirectKalmanFilter
+
+    rng = np.random.default_rng(4)
+    steps = []
+    heading = 0.0
+    for k in range(600):
+        dl, dr = rng.uniform(0.0, 0.04, size=2)
+        dth = (dr - dl) / 0.357
+        heading += dth
+        dpsi = dth + rng.normal() * 1e-4 + (0.2 if k == 300 else 0.0)  # one bump: update A rejected
+        steps.append((0.1 * (k + 1), 0.1, dl, dr, dpsi, heading + rng.normal() * 0.02))
+    runs = []
+    for use in (True, False):
+        monkeypatch.setattr(compiled, "AVAILABLE", use)
+        monkeypatch.setattr(fast, "COMPILED", use)
+        f = IndirectKalmanFilter(FilterConfig(mode="ogc"))
+        outcomes = [f.step(*s).updates["A"] for s in steps]
+        runs.append((f.P.copy(), f.nav, outcomes))
+    (p_jit, nav_jit, out_jit), (p_np, nav_np, out_np) = runs
+    assert out_jit == out_np and "rejected" in out_jit
+    np.testing.assert_allclose(p_jit, p_np, rtol=0, atol=1e-12 * float(np.abs(p_np).max()))
+    for name in ("x_m", "y_m", "theta_rad", "eps_r", "eps_l", "b_m", "eps_g", "bias_g_rad_s"):
+        assert getattr(nav_jit, name) == pytest.approx(getattr(nav_np, name), rel=1e-9, abs=1e-12)

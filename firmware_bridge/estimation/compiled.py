@@ -22,11 +22,12 @@ import os
 
 import numpy as np
 
-__all__ = ["AVAILABLE", "predict_kernel", "scalar_update_kernel", "warm"]
+__all__ = ["AVAILABLE", "predict_kernel", "scalar_update_kernel", "update_a_vector_kernel", "warm"]
 
 AVAILABLE = False
 predict_kernel = None
 scalar_update_kernel = None
+update_a_vector_kernel = None
 _warm = False
 
 
@@ -38,6 +39,7 @@ def warm() -> None:
         p = np.eye(9)
         predict_kernel(p, np.zeros((9, 17)))
         scalar_update_kernel(p, np.ones(9), 2.0, 0.0)
+        update_a_vector_kernel(p, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
         _warm = True
 
 if os.environ.get("FIRMWARE_BRIDGE_NO_JIT", "") not in ("1", "true", "yes"):
@@ -104,6 +106,24 @@ if os.environ.get("FIRMWARE_BRIDGE_NO_JIT", "") not in ("1", "true", "yes"):
                     out[j, i] = v
             return out, dx
 
+        @_jit
+        def _update_a_vector(p: np.ndarray, h3: float, h4: float, h5: float, h7: float, h8: float,
+                             c0: float, c1: float, c2: float, c6: float
+                             ) -> tuple[np.ndarray, float]:  # pragma: no cover - compiled
+            """Update A's ``u = P h^T + C`` and ``h P h^T`` for ``h`` in columns (3, 4, 5, 7, 8) and
+            ``C`` in rows (0, 1, 2, 6) (ikf.py)."""
+            n = p.shape[0]
+            u = np.empty(n)
+            for i in range(n):
+                u[i] = p[i, 3] * h3 + p[i, 4] * h4 + p[i, 5] * h5 + p[i, 7] * h7 + p[i, 8] * h8
+            hph = u[3] * h3 + u[4] * h4 + u[5] * h5 + u[7] * h7 + u[8] * h8
+            u[0] += c0
+            u[1] += c1
+            u[2] += c2
+            u[6] += c6
+            return u, hph
+
         predict_kernel = _predict
+        update_a_vector_kernel = _update_a_vector
         scalar_update_kernel = _scalar_update
         AVAILABLE = True

@@ -52,7 +52,7 @@ from typing import Any
 
 import numpy as np
 
-from . import model, unobserved
+from . import compiled, model, unobserved
 from .calibration import Calibration
 from .fast import Propagator, scalar_update
 from .nav import KIND_GYRO_HEADING, KIND_ODOMETRY, NavState, propagate, wrap_angle
@@ -216,11 +216,17 @@ class IndirectKalmanFilter:
                 upd_a = "skipped"
             else:
                 h3, h4, h5, h7, h8 = model.h_update_a_entries(inc)
-                h = np.array((0.0, 0.0, 0.0, h3, h4, h5, 0.0, h7, h8))
-                u = self.P.dot(h)
-                s = float(h.dot(u)) + model.r_update_a(inc, noise)  # H C = 0: S needs no C term
-                # u = P H^T + C, C = cov(state, measurement noise) in rows 0, 1, 2, 6 (model.py)
-                u += np.array(model.cross_covariance_a(inc, noise, g_entries, variances) + (0.0, 0.0))[_C_ORDER]
+                c = model.cross_covariance_a(inc, noise, g_entries, variances)
+                # u = P H^T + C, C = cov(state, measurement noise) in rows 0, 1, 2, 6 (model.py);
+                # H C = 0: S needs no C term
+                if compiled.AVAILABLE:
+                    u, hph = compiled.update_a_vector_kernel(self.P, h3, h4, h5, h7, h8, *c)
+                else:
+                    h = np.array((0.0, 0.0, 0.0, h3, h4, h5, 0.0, h7, h8))
+                    u = self.P.dot(h)
+                    hph = float(h.dot(u))
+                    u += np.array(c + (0.0, 0.0))[_C_ORDER]
+                s = hph + model.r_update_a(inc, noise)
                 y = inc.dtheta_odo_rad - inc.dpsi_rad
                 nis_a = y * y / s
                 if nis_a <= cfg.gate_a_chi2:
