@@ -48,7 +48,10 @@ if os.environ.get("FIRMWARE_BRIDGE_NO_JIT", "") not in ("1", "true", "yes"):
     except ImportError:  # no wheel for this platform: the numpy path serves
         numba = None
     if numba is not None:
-        _jit = numba.njit(cache=True, nogil=True, fastmath=False, error_model="numpy")
+        # nogil=False on purpose: a kernel lasts a microsecond, and releasing the GIL for it hands the
+        # interpreter to another runnable thread (the clock-events thread) for up to the switch
+        # interval: with nogil=True the daemon's 50 Hz tick lateness p99 rose from 0.27 to 1.9 ms
+        _jit = numba.njit(cache=True, nogil=False, fastmath=False, error_model="numpy")
 
         @_jit
         def _predict(p: np.ndarray, m: np.ndarray) -> np.ndarray:  # pragma: no cover - compiled
