@@ -70,6 +70,24 @@ class GyroSample:
     temperature_c: float | None = None
 
 
+def _gyro_sample_init(self: GyroSample, t_s: float, rate_rad_s: float, counts: int, counter: int, source: str,
+                      saturated: bool = False, temperature_c: float | None = None) -> None:
+    """GyroSample's constructor through its slot descriptors: the dataclass's frozen ``__init__``
+    goes through ``object.__setattr__`` per field (0.8 us); this is built once per gyro sample
+    (100 Hz live, every recorded read in a replay). Still frozen: assignment raises."""
+    _T(self, t_s)
+    _RATE(self, rate_rad_s)
+    _COUNTS(self, counts)
+    _COUNTER(self, counter)
+    _SOURCE(self, source)
+    _SAT(self, saturated)
+    _TEMP(self, temperature_c)
+
+
+_T, _RATE, _COUNTS, _COUNTER, _SOURCE, _SAT, _TEMP = (GyroSample.__dict__[name].__set__ for name in GyroSample.__slots__)
+GyroSample.__init__ = _gyro_sample_init  # type: ignore[method-assign]
+
+
 @dataclass(frozen=True, slots=True)
 class CompassSample:
     """One CMPS03 reading: bearing clockwise from magnetic north, and robot heading."""
