@@ -125,7 +125,6 @@ def test_filter_runs_equal_with_and_without_the_kernels(monkeypatch):
     runs = []
     for use in (True, False):
         monkeypatch.setattr(compiled, "AVAILABLE", use)
-        monkeypatch.setattr(fast, "COMPILED", use)
         f = IndirectKalmanFilter(FilterConfig(mode="ogc"))
         outcomes = [f.step(*s).updates["A"] for s in steps]
         runs.append((f.P.copy(), f.nav, outcomes))

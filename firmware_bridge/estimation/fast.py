@@ -38,10 +38,7 @@ from . import compiled
 from .model import F_PATTERN, G_PATTERN, PARAM_ROWS
 from .state import N_STATES
 
-__all__ = ["Propagator", "scalar_update", "scalar_update_numpy", "COMPILED"]
-
-#: the compiled kernels of :mod:`.compiled` are used (numba importable and not disabled)
-COMPILED = compiled.AVAILABLE
+__all__ = ["Propagator", "scalar_update", "scalar_update_numpy"]
 
 _N_NOISE = 3
 _N_COLS = N_STATES + _N_NOISE + len(PARAM_ROWS)
@@ -60,8 +57,9 @@ class Propagator:
 
     def __init__(self, param_rw_var_per_s: tuple[float, ...], *, use_compiled: bool | None = None) -> None:
         #: the product in one compiled call (:mod:`.compiled`), else the numpy products
-        self.compiled = COMPILED if use_compiled is None else bool(use_compiled and COMPILED)
-        if COMPILED:
+        available = compiled.AVAILABLE
+        self.compiled = available if use_compiled is None else bool(use_compiled and available)
+        if available:
             compiled.warm()  # scalar_update is compiled too, whatever this propagator uses
         if len(param_rw_var_per_s) != len(PARAM_ROWS):
             raise ValueError(f"need {len(PARAM_ROWS)} parameter random-walk rates")
@@ -111,10 +109,10 @@ def scalar_update(p: np.ndarray, u: np.ndarray, s: float, innovation: float) -> 
     """Joseph-form scalar update from ``u = P h^T (+ C)`` and ``s = h P h^T + R``.
 
     Returns the updated covariance and the error-state estimate ``K * innovation``
-    (compiled when :data:`COMPILED`: the same element-wise operations in the same
+    (compiled when :data:`.compiled.AVAILABLE`: the same element-wise operations in the same
     order as :func:`scalar_update_numpy`, so the same floats).
     """
-    if COMPILED:
+    if compiled.AVAILABLE:
         return compiled.scalar_update_kernel(p, u, s, innovation)
     return scalar_update_numpy(p, u, s, innovation)
 
