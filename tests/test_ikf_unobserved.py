@@ -10,7 +10,6 @@ import pytest
 from firmware_bridge.devices.crs03 import ADS1115_6V144, Crs03Model
 from firmware_bridge.estimation.ikf import FilterConfig, IndirectKalmanFilter
 from firmware_bridge.estimation.unobserved import RejectionRun, gap_inflation, rejected_a_inflation
-from firmware_bridge.runtime.assembly import RailCheckedCrs03Model
 
 DT = 0.1
 B = 0.357
@@ -156,8 +155,7 @@ def test_the_rail_check_catches_a_pinned_output_after_the_null_moved():
     # CRS03 at 5 V: 20 mV per deg/s, +-100 deg/s; rails at 2.5 +- 2.0 V. A standstill calibration found the
     # null 0.25 deg/s (5 mV) above the datasheet's 2.5 V: the pinned output then converts to 99.75 deg/s.
     rail_counts = ADS1115_6V144.volts_to_counts(4.5)
-    models = ((lambda: Crs03Model(ADS1115_6V144), False), (lambda: Crs03Model(ADS1115_6V144, rail_check=True), True),
-              (lambda: RailCheckedCrs03Model(ADS1115_6V144), True))  # the alias keeps the check on
+    models = ((lambda: Crs03Model(ADS1115_6V144), False), (lambda: Crs03Model(ADS1115_6V144, rail_check=True), True))
     for make, expect in models:
         m = make()
         m.null_v = 2.5 + 0.005

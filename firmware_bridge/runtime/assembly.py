@@ -44,7 +44,7 @@ from firmware_bridge.transport import open_can, open_i2c, open_stream, parse_url
 
 log = logging.getLogger(__name__)
 
-__all__ = ["Station", "build_station", "filter_config_from", "NULL_WANDER_RAD_S", "RailCheckedCrs03Model"]
+__all__ = ["Station", "build_station", "filter_config_from", "NULL_WANDER_RAD_S"]
 
 #: residual gyro-null uncertainty after a standstill calibration, beyond the mean's standard
 #: error (an assumption: about 0.002 deg/s of slow wander over a run; CRS03 bias stability is a documented gap)
@@ -245,14 +245,6 @@ def _guarded(r: _Reader) -> Callable[[], None]:
 
 def _open_options(url: str, clock: Any, rig: Any) -> dict[str, Any]:
     return {"clock": clock, "rig": rig} if parse_url(url).scheme == "emu" else {}
-
-
-class RailCheckedCrs03Model(Crs03Model):
-    """:class:`Crs03Model` with ``rail_check=True`` by default (the check lives in the model itself)."""
-
-    def __init__(self, adc: AdcSpec, **kwargs: Any) -> None:
-        kwargs.setdefault("rail_check", True)
-        super().__init__(adc, **kwargs)
 
 
 def _gyro_model(cfg: BridgeConfig, adc: AdcSpec, *, sign: int = 1) -> Crs03Model:
