@@ -98,22 +98,18 @@ class Sink(ABC):
             log.warning("sink %s: write failed (%s); %d errors so far, continuing", self.name, exc, self.errors)
 
 
-class JsonLinesSink(Sink):
-    """JSON lines to a file path or ``-`` (stdout). Each line is written whole and flushed."""
+class _TextFileSink(Sink):
+    """A sink writing text to a file path, ``-`` (stdout) or an open text stream; it closes only
+    a file it opened itself."""
 
-    name = "jsonl"
-
-    def __init__(self, target: str | TextIO) -> None:
+    def __init__(self, target: str | TextIO, *, newline: str | None = None) -> None:
         super().__init__()
         if isinstance(target, str):
-            self._fh: TextIO = sys.stdout if target == "-" else open(target, "w", encoding="utf-8")  # noqa: SIM115
+            self._fh: TextIO = sys.stdout if target == "-" else open(  # noqa: SIM115
+                target, "w", encoding="utf-8", newline=newline)
             self._owns = target != "-"
         else:
             self._fh, self._owns = target, False
-
-    def write(self, record: Mapping[str, Any]) -> None:
-        self._fh.write(to_json_line(record))
-        self.written += 1
 
     def flush(self) -> None:
         self._fh.flush()
@@ -122,6 +118,16 @@ class JsonLinesSink(Sink):
         self.flush()
         if self._owns:
             self._fh.close()
+
+
+class JsonLinesSink(_TextFileSink):
+    """JSON lines to a file path or ``-`` (stdout). Each line is written whole and flushed."""
+
+    name = "jsonl"
+
+    def write(self, record: Mapping[str, Any]) -> None:
+        self._fh.write(to_json_line(record))
+        self.written += 1
 
 
 def csv_row(record: Mapping[str, Any]) -> list[Any]:
@@ -137,29 +143,19 @@ def csv_row(record: Mapping[str, Any]) -> list[Any]:
     ]
 
 
-class CsvSink(Sink):
+class CsvSink(_TextFileSink):
     """CSV with the header :data:`CSV_COLUMNS`."""
 
     name = "csv"
 
     def __init__(self, path: str) -> None:
-        super().__init__()
-        self._fh = sys.stdout if path == "-" else open(path, "w", encoding="utf-8", newline="")  # noqa: SIM115
-        self._owns = path != "-"
+        super().__init__(path, newline="")
         self._writer = csv.writer(self._fh)
         self._writer.writerow(CSV_COLUMNS)
 
     def write(self, record: Mapping[str, Any]) -> None:
         self._writer.writerow(csv_row(record))
         self.written += 1
-
-    def flush(self) -> None:
-        self._fh.flush()
-
-    def close(self) -> None:
-        self.flush()
-        if self._owns:
-            self._fh.close()
 
 
 def parse_host_port(text: str, default_port: int) -> tuple[str, int]:
