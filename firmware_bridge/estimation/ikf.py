@@ -318,9 +318,11 @@ class IndirectKalmanFilter:
         ``gap_s``: seconds before this increment's start that no increment covers (the
         encoder reference was reset): the pose block of the last increment's speed and
         yaw rate over ``gap_s`` is added first. After a rejected update A the block of
-        its innovation is added ((|y| - sqrt(gate * S))^2 on the heading, (lever*y)^2 on the position), and when the
-        gyro is unavailable at the end of a run of rejections the rest of the heading variance that run owes (:class:`.unobserved.RejectionRun`). The equations of :meth:`step` (shared with the batched
-        filter) are unchanged; this is the bridge's entry point.
+        its innovation is added ((|y| - sqrt(gate * S))^2 on the heading, (lever*y)^2
+        on the position), and when the gyro is unavailable at the end of a run of
+        rejections, the rest of the heading variance that run owes
+        (:class:`.unobserved.RejectionRun`). The equations of :meth:`step` (shared with
+        the batched filter) are unchanged; this is the bridge's entry point.
         """
         noise = self.config.noise
         if gap_s > 0.0:
