@@ -93,7 +93,7 @@ _STRUCTS = {e: (struct.Struct(e + "II"), struct.Struct(e + "I"), struct.Struct(e
 #: per byte order: an EPB's block head and body head in one (type, total, iface, ts_hi, ts_lo, caplen, origlen),
 #: the usual option run (epb_flags code, length 4, value, then the end option's code and length), and that
 #: run followed by the block trailer (the whole tail of a flags-only EPB in one unpack)
-_EPB_FAST = {e: (struct.Struct(e + "IIIIIII"), struct.Struct(e + "HHIHH"), struct.Struct(e + "HHIHHI")) for e in "<>"}
+_EPB_FAST = {e: (struct.Struct(e + "IIIIIII"), struct.Struct(e + "HHIHHI")) for e in "<>"}
 
 
 def _pad4(n: int) -> int:
@@ -234,13 +234,13 @@ class PcapngReader:
             head_s, u32_s, epb_s, opt_s = _STRUCTS["<"]
             max_block = self.max_block_bytes
             interfaces = self.interfaces
-            epb_head_s, flags_end_s, flags_tail_s = _EPB_FAST["<"]
+            epb_head_s, flags_tail_s = _EPB_FAST["<"]
             while offset < size:
                 pos = offset - base
                 if seen_shb:
                     # Fastest path, a run of whole EPBs in the buffer in one of the two layouts the writer
                     # makes: [head 28 | data, padded | flags opt 8 | end opt 4 | trailer 4] or no options
-                    # at all. The first block of another shape stops the run; the paths below take it.
+                    # at all. The first block of another shape stops the run; the general walker below takes it.
                     blen = len(buf)
                     n_if = len(interfaces)
                     while pos + 28 <= blen:
@@ -267,34 +267,6 @@ class PcapngReader:
                         pos += total
                     if offset >= size:
                         break
-                avail = len(buf) - pos
-                if seen_shb and avail >= 28:
-                    # Fast path: a whole, well-formed EPB already in the buffer, flags-only or no options
-                    # (nearly every block). Anything else falls through to the general walker below,
-                    # which makes the same checks one by one and reports what is wrong.
-                    btype_raw, total, iface_id, ts_hi, ts_lo, caplen, _orig = epb_head_s.unpack_from(buf, pos)
-                    if (btype_raw == BLOCK_EPB and 32 <= total <= avail and not total & 3 and total <= max_block
-                            and u32_s.unpack_from(buf, pos + total - 4)[0] == total):
-                        end = pos + total - 4
-                        data_at = pos + 28
-                        opt = data_at + caplen + (-caplen & 3)
-                        if caplen <= end - data_at and iface_id < len(interfaces):
-                            if opt + 4 > end:  # no options
-                                flags = None
-                            elif opt + 12 <= end:
-                                code, length, flags, code2, _len2 = flags_end_s.unpack_from(buf, opt)
-                                if code != OPT_EPB_FLAGS or length != 4 or code2 != OPT_END:
-                                    flags = -1  # another option layout: the general walker parses it
-                            else:
-                                flags = -1
-                            if flags != -1:
-                                iface = interfaces[iface_id]
-                                ts = (ts_hi << 32) | ts_lo
-                                units = iface.units_per_s
-                                yield (iface, ts if units == 1_000_000_000 else ts * 1_000_000_000 // units,
-                                       buf[data_at:data_at + caplen], flags, None, offset)
-                                offset += total
-                                continue
                 if len(buf) - pos < 8 or (btype := head_s.unpack_from(buf, pos))[1] > len(buf) - pos:
                     # refill: keep the unparsed tail, append the next chunk (or the whole block)
                     need = 8 if len(buf) - pos < 8 else head_s.unpack_from(buf, pos)[1]
@@ -321,7 +293,7 @@ class PcapngReader:
                             raise self._error(offset + 8, f"bad byte-order magic 0x{buf[pos + 8:pos + 12].hex()} "
                                                           "in section header")
                         head_s, u32_s, epb_s, opt_s = _STRUCTS[endian]
-                        epb_head_s, flags_end_s, flags_tail_s = _EPB_FAST[endian]
+                        epb_head_s, flags_tail_s = _EPB_FAST[endian]
                         seen_shb = True
                         self.interfaces = interfaces = []
                         btype_raw, total = head_s.unpack_from(buf, pos)
