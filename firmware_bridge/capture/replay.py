@@ -258,6 +258,7 @@ class CaptureReplay:
         advance, now_ns = clock.advance_ns, clock.now_ns
         last_iface: Any = None
         handler: _Handler | None = None
+        offset_ns = self._offset_ns  # recorded instant + offset = the replay clock's (the hot loop's local)
         wall0 = time.perf_counter()
         try:
             for iface, t, data, flags, comment in records:
@@ -267,9 +268,9 @@ class CaptureReplay:
                         handler = handlers[key] = self._handler_for(iface)
                 if handler is None:
                     continue
-                if self._offset_ns is None:
-                    self._offset_ns = -t
-                t += self._offset_ns
+                if offset_ns is None:
+                    offset_ns = self._offset_ns = -t
+                t += offset_ns
                 if (dt := t - now_ns()) > 0:  # a record stamped before its predecessor counts as of then
                     advance(dt)
                 try:

@@ -194,12 +194,14 @@ class OdometryTracker:
     def on_encoder(self, now_s: float, left: int, right: int, params: RobotParams) -> list[EncoderSample]:
         self.encoder_packets += 1
         self._last_encoder_s = now_s
-        raw = (left & 0xFFFFFFFF, right & 0xFFFFFFFF)
-        if self._enc_raw is None:  # first of the session: read as signed
-            ticks = tuple(r - (1 << 32) if r >= 1 << 31 else r for r in raw)
-        else:
-            ticks = tuple(t + _wrap(r - p, 1 << 32) for t, r, p in zip(self._enc_ticks, raw, self._enc_raw))
-        self._enc_raw, self._enc_ticks = raw, (int(ticks[0]), int(ticks[1]))
+        raw_l, raw_r = left & 0xFFFFFFFF, right & 0xFFFFFFFF
+        prev = self._enc_raw
+        if prev is None:  # first of the session: read as signed
+            ticks = (raw_l - (1 << 32) if raw_l >= 1 << 31 else raw_l, raw_r - (1 << 32) if raw_r >= 1 << 31 else raw_r)
+        else:  # one packet per SIP cycle: two wraps, no generator
+            t_l, t_r = self._enc_ticks
+            ticks = (t_l + _wrap(raw_l - prev[0], 1 << 32), t_r + _wrap(raw_r - prev[1], 1 << 32))
+        self._enc_raw, self._enc_ticks = (raw_l, raw_r), ticks
         if self._sip_last is not None:
             self._set_ref(*self._sip_last)  # the motion up to the last SIP is the encoders' now
         tpm = params.ticks_per_m

@@ -25,8 +25,8 @@ Floats go through JSON as Python's shortest round-trip repr, so a decoded
 from __future__ import annotations
 
 import hashlib
+import marshal
 import math
-import struct
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -120,47 +120,24 @@ def inputs_from_event(ev: Mapping[str, Any]) -> TickInputs:
                       dpsi_rad=_opt_num(ev.get("dpsi"), "dpsi"), gyro_samples=gyro_n, compass=comp)
 
 
-def _flat(v: Any, floats: list[float], other: list[str]) -> None:
-    """One value of a record into the digest: floats by their bits, containers opened (two levels:
-    the records' nested dicts and the covariance's rows), anything else by its ``repr``."""
-    t = type(v)
-    if t is float:
-        floats.append(v)
-    elif t is dict:
-        for k, x in v.items():
-            other.append(k)
-            if type(x) is float:
-                floats.append(x)
-            else:
-                other.append(repr(x))
-    elif t is list:
-        other.append("[")
-        for x in v:
-            if type(x) is float:
-                floats.append(x)
-            elif type(x) is list and all(type(y) is float for y in x):
-                floats.extend(x)
-                other.append(str(len(x)))
-            else:
-                other.append(repr(x))
-        other.append("]")
-    else:  # str, int, bool, None
-        other.append(repr(v))
-
-
 def records_digest(records: Sequence[Mapping[str, Any]]) -> str:
-    """A 64-bit digest of one tick's records, every field, in their key order: the floats by their
-    IEEE-754 bits, everything else by its ``repr`` (5x cheaper than the records' repr on a 2-core machine).
+    """A 64-bit digest (blake2b) of one tick's records, every field, in their key order.
+
+    The records are serialized in marshal format version 2, which is fixed (CPython
+    writes each version's format unchanged; version 2 has no back-references and no
+    interning flags, so equal values give equal bytes whatever their identity): floats
+    by their IEEE-754 bits, strings as UTF-8, dicts in key order, lists with their length.
+    ``tests/test_records_digest.py`` checks those bytes against the format written out by
+    hand. Written in C, it costs half of walking the records in Python. Records hold plain
+    values (:func:`~firmware_bridge.runtime.bridge.record_from_result` makes them so); a value
+    marshal cannot write at all is digested through the records' ``repr``.
 
     The bridge makes its records of plain Python values, with health in sorted key order
     (as a decoded tick event has it), so that equal records give equal digests.
     """
-    floats: list[float] = []
-    other: list[str] = []
-    for r in records:
-        for k, v in r.items():
-            other.append(k)
-            _flat(v, floats, other)
-    h = hashlib.blake2b(struct.pack(f"<{len(floats)}d", *floats), digest_size=8)
-    h.update("\x1f".join(other).encode())
-    return h.hexdigest()
+    recs = records if type(records) is list else list(records)
+    try:
+        data = marshal.dumps(recs, 2)
+    except ValueError:  # an unmarshallable value somewhere (an arbitrary object)
+        data = repr(recs).encode()
+    return hashlib.blake2b(data, digest_size=8).hexdigest()

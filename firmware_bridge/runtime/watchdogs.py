@@ -101,7 +101,11 @@ class StuckDetector:
     def observe(self, t_s: float, raw: Hashable) -> bool:
         """Record one raw reading; returns True when the input is (now) stuck."""
         pred = self.moving
-        moving = True if pred is None else bool(pred())
+        return self.observe_moving(t_s, raw, True if pred is None else bool(pred()))
+
+    def observe_moving(self, t_s: float, raw: Hashable, moving: bool) -> bool:
+        """:meth:`observe` with what ``moving`` said when the reading arrived (a feed that works
+        its readings off later asks the predicate at arrival and passes the answer here)."""
         with self._lock:  # one reading per sample of every sensor (100 Hz gyro): locals, no max()
             readings = self.readings = self.readings + 1
             self.last_arrival_s = t_s
