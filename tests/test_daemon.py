@@ -63,7 +63,12 @@ def test_run_without_config_gives_one_estimate_per_tick_and_stops_cleanly(tmp_pa
     assert "ENABLE" in names and names[-1] == "CLOSE"
     enable_args = [c[2] for c in station.rig.pioneer.commands_seen if c[1] == "ENABLE"]
     assert enable_args[-1] == 0
-    assert any("status: robot=" in m for m in caplog.messages)
+    assert any(m.startswith("status: robot=") for m in caplog.messages)
+    # the status after the stop says it is, and whose the health is: robot closed, health the last tick's
+    final = [m for m in caplog.messages if m.startswith("final status (stopped): ")]
+    assert len(final) == 1 and caplog.messages.index(final[0]) > max(
+        i for i, m in enumerate(caplog.messages) if m.startswith("status: "))
+    assert "robot=disconnected" in final[0] and "health_at_last_tick={" in final[0] and " health=" not in final[0]
 
 
 @pytest.mark.slow

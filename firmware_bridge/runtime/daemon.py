@@ -361,7 +361,7 @@ def _run_station(station: Station, cfg: BridgeConfig, clock: Any, rig: Any, sink
             passthrough.stop()
         station.stop()  # finishes the tick, stops readers, ENABLE 0 + CLOSE
         if serving:
-            _log_status(station, sinks, started, status_json, passthrough)
+            _log_status(station, sinks, started, status_json, passthrough, final=True)
         if not serving:
             pass  # nothing ran: no status, and the calibration file is left as it was
         elif cal_path and cfg.calibration.save_on_exit:
@@ -383,12 +383,19 @@ def _run_station(station: Station, cfg: BridgeConfig, clock: Any, rig: Any, sink
     return exit_code
 
 
-def _log_status(station: Station, sinks: SinkSet, started: float, as_json: bool, passthrough: Any = None) -> None:
+def _log_status(station: Station, sinks: SinkSet, started: float, as_json: bool, passthrough: Any = None, *,
+                final: bool = False) -> None:
+    """One status (``final``: the one after the stop, where the robot's state is the closed link's
+    and the device health is the last tick's, so it is labelled as such)."""
     snap = status_snapshot(station, sinks, started, passthrough)
     if as_json:
-        print(json.dumps({"status": snap}, default=str), file=sys.stderr, flush=True)
+        print(json.dumps({"status": snap, "final": True} if final else {"status": snap}, default=str),
+              file=sys.stderr, flush=True)
     else:
-        log.info("status: %s", _status_line(snap))
+        line = _status_line(snap)
+        if final:
+            line = line.replace(" health=", " health_at_last_tick=", 1)
+        log.info("%s: %s", "final status (stopped)" if final else "status", line)
 
 
 def _drive_mission(station: Station, cfg: BridgeConfig, stop: threading.Event) -> None:
