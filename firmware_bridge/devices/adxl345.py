@@ -55,9 +55,10 @@ or a 3x3 rotation matrix ``R`` with ``body = R @ sensor``.
 
 from __future__ import annotations
 
+import logging
 import math
 from collections import Counter
-from collections.abc import Sequence
+from collections.abc import Generator, Sequence
 from typing import Any
 
 from firmware_bridge.devices.samples import AccelSample
@@ -72,6 +73,8 @@ from firmware_bridge.errors import (
 from firmware_bridge.protocols import adxl345 as reg
 
 __all__ = ["Adxl345", "RATES_HZ", "mounting_matrix"]
+
+log = logging.getLogger(__name__)
 
 RATES_HZ = (100.0, 200.0)
 Matrix = tuple[tuple[float, float, float], tuple[float, float, float], tuple[float, float, float]]
@@ -155,6 +158,7 @@ class Adxl345:
         self._last_check_s = -math.inf
         self._failures = 0
         self._next_try_ns = 0
+        self._job: Generator[None, None, list[AccelSample]] | None = None  # a replay's conversation in progress
 
     # -- helpers -------------------------------------------------------------------------
     @property
@@ -188,8 +192,15 @@ class Adxl345:
         self._next_try_ns = now_ns + int(round(delay_s * 1e9))
 
     # -- start-up --------------------------------------------------------------------------
+    # Every bus conversation is a *job*: a generator that performs exactly one bus READ per resumption
+    # (the writes before a read go with it), so that a replay, which has one recorded read per record,
+    # steps it read by read (:meth:`read_once`) while a live poll runs it to the end in one call. The
+    # state changes are the same either way. A job yields just before each read but its first.
     def start(self) -> None:
         """Check DEVID, then configure (module docstring). Raises with the bus and address named."""
+        _finish(self._start_job())
+
+    def _start_job(self) -> Generator[None, None, None]:
         try:
             devid = self._call(self.bus.read_byte_data, reg.REG_DEVID)
         except DeviceNotResponding as exc:
@@ -200,12 +211,13 @@ class Adxl345:
             shown = f"0x{devid:02x}" if isinstance(devid, int) and not isinstance(devid, bool) else repr(devid)
             raise DeviceError(f"no ADXL345 at {self.where}: DEVID (register 0x00) reads {shown}, expected 0xe5 "
                               "(another device at this address, or a wrong address)")
-        self._configure()
+        yield from self._configure_job()
         self.started = True
 
-    def _configure(self) -> None:
+    def _configure_job(self) -> Generator[None, None, None]:
         w = self._written
         write = self.bus.write_byte_data
+        yield  # the writes go with the read-back's first read
         self._call(write, reg.REG_POWER_CTL, reg.power_ctl(measure=False))
         self._call(write, reg.REG_BW_RATE, w[reg.REG_BW_RATE])
         self._call(write, reg.REG_DATA_FORMAT, w[reg.REG_DATA_FORMAT])
@@ -214,7 +226,7 @@ class Adxl345:
         self._call(write, reg.REG_FIFO_CTL, reg.fifo_ctl(reg.FIFO_BYPASS))
         self._call(write, reg.REG_FIFO_CTL, w[reg.REG_FIFO_CTL])
         self._call(write, reg.REG_POWER_CTL, w[reg.REG_POWER_CTL])
-        problem = self._config_problem()
+        problem = yield from self._config_problem_job(first_yield=False)
         if problem:
             raise DeviceError(f"ADXL345 at {self.where}: the configuration did not stick: {problem}")
         now_s = self.clock.now()
@@ -222,8 +234,11 @@ class Adxl345:
         self._last_check_s = now_s
         self.stats["configured"] += 1
 
-    def _config_problem(self) -> str | None:
+    def _config_problem_job(self, *, first_yield: bool = True) -> Generator[None, None, str | None]:
+        if first_yield:
+            yield
         block = self._call(self.bus.read_i2c_block_data, reg.REG_BW_RATE, 6)  # 0x2C..0x31
+        yield
         fifo = self._call(self.bus.read_byte_data, reg.REG_FIFO_CTL)
         got = {reg.REG_BW_RATE: block[0], reg.REG_POWER_CTL: block[1], reg.REG_DATA_FORMAT: block[5],
                reg.REG_FIFO_CTL: fifo}
@@ -247,11 +262,53 @@ class Adxl345:
         """Drain the FIFO (module docstring); [] when empty, backing off, or the bus failed."""
         if not self.started:
             raise DeviceError(f"ADXL345 at {self.where}: start() it before polling")
-        clock = self.clock
-        now_ns = clock.now_ns()
+        now_ns = self.clock.now_ns()
         if now_ns < self._next_try_ns:
             return []
-        bus, address = self.bus, self.address
+        return _finish(self._poll_job(now_ns))
+
+    def service(self) -> list[AccelSample]:
+        """What a reader calls periodically: :meth:`poll`, or, until the part answers and is configured,
+        :meth:`start` (its failures counted in ``stats["start_failed"]``, :attr:`last_error`, and
+        retried with the same back-off as bus errors). Never raises a bus or device error."""
+        if self.started:
+            return self.poll()
+        now_ns = self.clock.now_ns()
+        if now_ns < self._next_try_ns:
+            return []
+        return _finish(self._guarded_start_job(now_ns))
+
+    def read_once(self) -> list[AccelSample]:
+        """One bus read of the conversation :meth:`service` would have (the replay of a capture: one
+        call per recorded read at this address). The samples of a drain come with its last read."""
+        job = self._job
+        if job is None:
+            now_ns = self.clock.now_ns()
+            job = self._job = self._poll_job(now_ns) if self.started else self._guarded_start_job(now_ns)
+        try:
+            next(job)
+        except StopIteration as stop:
+            self._job = None
+            return stop.value or []
+        return []
+
+    def _guarded_start_job(self, now_ns: int) -> Generator[None, None, list[AccelSample]]:
+        try:
+            yield from self._start_job()
+        except (DeviceError, TransportError) as exc:  # bus errors come translated (_call)
+            self.stats["start_failed"] += 1
+            if isinstance(exc, TransportError) and not isinstance(exc, DeviceNotResponding):
+                self._count_failure(exc)  # (a NACK on DEVID is counted where it is raised)
+            if str(exc) != str(self.last_error):
+                log.warning("%s; retrying", exc)
+            self.last_error = exc
+            self._back_off(now_ns)
+        else:
+            self._failures = 0
+        return []
+
+    def _poll_job(self, now_ns: int) -> Generator[None, None, list[AccelSample]]:
+        bus, address, clock = self.bus, self.address, self.clock
         self.stats["polls"] += 1
         try:
             status = bus.read_byte_data(address, reg.REG_FIFO_STATUS)
@@ -269,15 +326,17 @@ class Adxl345:
             return []
         if n == 0:
             self.stats["empty_polls"] += 1
-            self._check_config(t_read)
+            yield from self._check_config_job(t_read)
             return []
         lost = 0
-        if n >= reg.FIFO_DEPTH and self._overrun_flag():
-            lost = max(1, round((t_read - self._last_stamp_s) * self.rate_hz) - n)
-            self.stats["overruns"] += 1
-            self.stats["samples_lost"] += lost
+        if n >= reg.FIFO_DEPTH:
+            yield
+            if self._overrun_flag():
+                lost = max(1, round((t_read - self._last_stamp_s) * self.rate_hz) - n)
+                self.stats["overruns"] += 1
+                self.stats["samples_lost"] += lost
         self._counter += lost
-        return self._drain(n, t_read)
+        return (yield from self._drain_job(n, t_read))
 
     def _overrun_flag(self) -> bool:
         """INT_SOURCE's Overrun bit (True when it cannot be read: a full FIFO may have overrun)."""
@@ -288,7 +347,7 @@ class Adxl345:
             return True
         return not isinstance(source, int) or bool(source & reg.INT_OVERRUN)
 
-    def _drain(self, n: int, t_read: float) -> list[AccelSample]:
+    def _drain_job(self, n: int, t_read: float) -> Generator[None, None, list[AccelSample]]:
         read_block = self.bus.read_i2c_block_data
         address, period = self.address, self.period_s
         lo, hi = self._lo, self._hi
@@ -296,6 +355,7 @@ class Adxl345:
         stuck = self.stuck
         out: list[AccelSample] = []
         for i in range(n):
+            yield
             try:
                 data = read_block(address, reg.REG_DATAX0, reg.DATA_BLOCK_LEN)
             except OSError as exc:  # the rest stays in the FIFO for the next poll
@@ -336,17 +396,17 @@ class Adxl345:
             self.stats["ok"] += len(out)
         return out
 
-    def _check_config(self, t_read: float) -> None:
+    def _check_config_job(self, t_read: float) -> Generator[None, None, None]:
         """FIFO empty for stale_after_s: read the configuration back; configure again if it was lost."""
         newest = self.latest.t_s if self.latest is not None else self._last_check_s
         if t_read - max(newest, self._last_check_s) <= self.stale_after_s:
             return
         self._last_check_s = t_read
         try:
-            problem = self._config_problem()
+            problem = yield from self._config_problem_job()
             if problem:
                 self.last_error = DeviceError(f"ADXL345 at {self.where}: configuration lost ({problem})")
-                self._configure()
+                yield from self._configure_job()
                 self.stats["reconfigured"] += 1
         except (OSError, DeviceError, TypeError, IndexError) as exc:
             if isinstance(exc, OSError):
@@ -357,3 +417,12 @@ class Adxl345:
 
     def __repr__(self) -> str:
         return f"Adxl345({self.where}, rate_hz={self.rate_hz:g}, range_g={self.range_g})"
+
+
+def _finish(job: Generator[None, None, Any]) -> Any:
+    """Run a job to its end (the live way: every read at once) and return its value."""
+    try:
+        while True:
+            next(job)
+    except StopIteration as stop:
+        return stop.value
