@@ -15,7 +15,10 @@ Readers (device I/O never happens on the tick thread):
   readings into the feeds; a (re)connect event from the driver resets the encoder reference;
 * compass -- ``Cmps03Compass.poll()`` at its period;
 * gyro -- the I2C ADC source reads at its rate (its own clock timer), the CAN source
-  drains its bus, GYROpac comes with the robot's packets.
+  drains its bus, GYROpac comes with the robot's packets;
+* accelerometer (``[accel] enabled``) -- ``Adxl345.service()`` every
+  :data:`~firmware_bridge.runtime.accel_feed.ACCEL_POLL_PERIOD_S` (configures the part once it
+  answers, then drains its FIFO) into an :class:`~firmware_bridge.runtime.accel_feed.AccelFeed`.
 
 A replay runs no reader on a timer: it runs each read where the capture
 recorded it, in the recorded order (:meth:`Station.on_arrival` gives, per
@@ -46,6 +49,7 @@ from firmware_bridge.errors import BridgeError
 from firmware_bridge.estimation.calibration import Calibration
 from firmware_bridge.estimation.ikf import FilterConfig, IndirectKalmanFilter
 from firmware_bridge.estimation.noise import NoiseConfig
+from firmware_bridge.runtime.accel_feed import ACCEL_POLL_PERIOD_S, AccelFeed, default_accel_delay_s
 from firmware_bridge.runtime.bridge import BridgeLimits, NavigationBridge
 from firmware_bridge.runtime.feeds import CompassFeed, EncoderFeed, GyroFeed
 from firmware_bridge.runtime.realtime import RealtimePolicy
@@ -113,6 +117,8 @@ class Station:
     compass_feed: CompassFeed | None
     compass: Any = None
     gyro_source: Any = None
+    accel: Any = None  # the Adxl345 driver ([accel] enabled), else None
+    accel_feed: AccelFeed | None = None
     sinks: SinkSet | None = None
     capture: Any = None
     rig: Any = None  # the emulated rig the ``emu:`` transports run on (simulation and tests), else None
@@ -336,6 +342,23 @@ def _gyro_model(cfg: BridgeConfig, adc: AdcSpec, *, sign: int = 1) -> Crs03Model
                       sign=sign, rail_check=True)
 
 
+def _open_accel(cfg: BridgeConfig, clock: Any, open_i2c: Callable[[str], Any], readers: list[_Reader],
+                arrivals: dict[tuple[str, int | None], Callable[[], None]]) -> tuple[Any, AccelFeed]:
+    """The ADXL345 on its I2C bus, its reader and the replay's per-read step (``[accel] enabled``)."""
+    from firmware_bridge.devices.adxl345 import Adxl345
+
+    a = cfg.accel
+    bus = open_i2c(a.transport)
+    driver = Adxl345(bus, clock, address=a.address, port_name=getattr(bus, "port", a.transport), rate_hz=a.rate_hz,
+                     range_g=a.range_g, stale_after_s=a.stale_after_s)
+    feed = AccelFeed(delay_s=default_accel_delay_s(a.rate_hz))
+    # started by its reader once it answers (as a missing ADC is configured later): a replay's first
+    # recorded read at its address is then the DEVID read that the live reader made
+    readers.append(_Reader("accel", lambda: feed.push_many(driver.service()), ACCEL_POLL_PERIOD_S))
+    arrivals[(I2C_IFACE, a.address)] = lambda: feed.push_many(driver.read_once())
+    return driver, feed
+
+
 def build_station(cfg: BridgeConfig, clock: Any, *, modes: list[str] | None = None,
                   openers: TransportOpeners | None = None, rig: Any = None,
                   sinks: SinkSet | None = None, on_record: Callable[[dict[str, Any]], None] | None = None,
@@ -470,13 +493,17 @@ def build_station(cfg: BridgeConfig, clock: Any, *, modes: list[str] | None = No
         gyro_source.add_listener(gyro_feed.push)
         closers.append(gyro_source.close)
 
+    accel, accel_feed = _open_accel(cfg, clock, open_i2c, readers, arrivals) if cfg.accel.enabled else (None, None)
+
     # -- filters, bridge, scheduler ---------------------------------------------------------
     filters = build_filters(cfg, modes, calibration)
-    attach_stuck_detectors(encoders, gyro_feed, compass_feed)  # a repeating sensor is reported and not fused
-    limits = BridgeLimits(gyro_stale_after_s=cfg.gyro.stale_after_s, compass_stale_after_s=cfg.compass.stale_after_s)
+    # a repeating sensor is reported and not fused
+    attach_stuck_detectors(encoders, gyro_feed, compass_feed, accel=accel_feed)
+    limits = BridgeLimits(gyro_stale_after_s=cfg.gyro.stale_after_s, compass_stale_after_s=cfg.compass.stale_after_s,
+                          accel_stale_after_s=cfg.accel.stale_after_s)
     bridge = NavigationBridge(clock=clock, filters=filters, encoders=encoders, gyro=gyro_feed,
                               compass=compass_feed, sinks=sinks, limits=limits, link_state=lambda: robot.state,
-                              on_record=on_record)
+                              on_record=on_record, accel=accel_feed)
     policy = None
     s = cfg.scheduler
     if s.fifo_priority or s.lock_memory or s.cpu_affinity:
@@ -486,6 +513,7 @@ def build_station(cfg: BridgeConfig, clock: Any, *, modes: list[str] | None = No
     bridge.timing = scheduler.stats
     return Station(config=cfg, clock=clock, robot=robot, bridge=bridge, scheduler=scheduler, filters=filters,
                    encoders=encoders, gyro_feed=gyro_feed, compass_feed=compass_feed, compass=compass,
-                   gyro_source=gyro_source, sinks=sinks, capture=capture, rig=rig, readers=readers, closers=closers,
+                   gyro_source=gyro_source, accel=accel, accel_feed=accel_feed, sinks=sinks, capture=capture, rig=rig,
+                   readers=readers, closers=closers,
                    modes=modes, calibration=calibration, arrivals=arrivals, _timers=timers,
                    compass_auto_offset=cfg.compass.enabled and cfg.compass.heading_offset_deg == "auto")

@@ -11,6 +11,10 @@ the readers fill::
     for each filter: step(t1, t1 - t0, dl, dr, dpsi | None, comp.heading | None)
     sinks.emit(record)                                one record per tick and mode, never blocking
 
+With an accelerometer (``accel``, an :class:`~firmware_bridge.runtime.accel_feed.AccelFeed`), the
+inputs also carry its integrals over the increment's interval (``TickInputs.accel``) while it is
+``ok``; no filter uses them yet (update C).
+
 Degraded operation: when the gyro is stale or stuck, update A is skipped (``dpsi`` None);
 when the compass is stale or stuck, update B is skipped; when the encoders are
 stuck (:mod:`firmware_bridge.runtime.watchdogs`) the pose is held; when the robot link is lost no
@@ -30,6 +34,7 @@ from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
+from firmware_bridge.runtime.accel_feed import AccelFeed, AccelIncrement
 from firmware_bridge.runtime.feeds import CompassFeed, EncoderFeed, GyroFeed
 from firmware_bridge.runtime.scheduler import Tick
 from firmware_bridge.runtime.sinks import SinkSet
@@ -48,6 +53,7 @@ class BridgeLimits:
     gyro_hold_max_s: float = 0.03  # an interval end at most this far past the newest gyro sample is held
     max_interval_s: float = 1.0  # encoder intervals longer than this (after a gap) are not fused
     encoder_stale_after_s: float = 0.5  # encoder packets come at 10 Hz (SIP cycle): 5 missed is stale
+    accel_stale_after_s: float = 0.5
 
 
 def _num(v: Any) -> float | None:
@@ -106,7 +112,7 @@ class NavigationBridge:
                  sinks: SinkSet | None = None, limits: BridgeLimits | None = None,
                  link_state: Callable[[], str] = lambda: "connected",
                  on_record: Callable[[dict[str, Any]], None] | None = None,
-                 timing: TimingStats | None = None) -> None:
+                 timing: TimingStats | None = None, accel: AccelFeed | None = None) -> None:
         if not filters:
             raise ValueError("at least one filter is needed")
         self.clock = clock
@@ -131,6 +137,9 @@ class NavigationBridge:
             self.health.state["gyro"] = "off"
         if compass is None:
             self.health.state["compass"] = "off"
+        self.accel = accel  # health key "accel" only with an accelerometer (records stay as they were without)
+        if accel is not None:
+            self.health.state["accel"] = "starting"
 
     # -- per-device health ----------------------------------------------------------
     def _update_health(self, now: float, link: str) -> None:
@@ -139,7 +148,8 @@ class NavigationBridge:
         self.health.set("robot", "ok" if link == "connected" else link)
         for name, feed, limit in (("encoders", self.encoders, self.limits.encoder_stale_after_s),
                                   ("gyro", self.gyro, self.limits.gyro_stale_after_s),
-                                  ("compass", self.compass, self.limits.compass_stale_after_s)):
+                                  ("compass", self.compass, self.limits.compass_stale_after_s),
+                                  ("accel", self.accel, self.limits.accel_stale_after_s)):
             if feed is None:
                 continue
             last = feed.last_arrival_s
@@ -179,12 +189,14 @@ class NavigationBridge:
             compass = self.compass.take_fresh(now, self.limits.compass_stale_after_s)
         if compass is not None and health.get("compass") == "stuck":
             compass = None  # a frozen compass is not fused (update B skipped)
-        dpsi = None
+        dpsi = acc = None
         if inc is not None and inc.t1_s > inc.t0_s:
             dpsi = self.gyro_increment(inc.t0_s, inc.t1_s)
+            if self.accel is not None:
+                acc = self.accel_increment(inc.t0_s, inc.t1_s)
         return TickInputs(index=tick.index, now_s=now, link=link, health=dict(sorted(health.items())),
                           increment=inc, dpsi_rad=None if dpsi is None else float(dpsi), gyro_samples=self.gyro.received if self.gyro is not None else 0,
-                          compass=compass)
+                          compass=compass, accel=acc)
 
     def step(self, inputs: TickInputs) -> list[dict[str, Any]]:
         """Step every filter on ``inputs`` and emit one record per mode; returns the records.
@@ -249,6 +261,12 @@ class NavigationBridge:
         self.counts["gyro_incomplete"] += 1
         return None
 
+    def accel_increment(self, t0: float, t1: float) -> AccelIncrement | None:
+        """The accelerometer over [t0, t1], or None when there is none or it is not ``ok`` (stale, stuck)."""
+        if self.accel is None or self.health.state.get("accel") != "ok":
+            return None
+        return self.accel.integrate(t0, t1)
+
     def _emit_held(self, inputs: TickInputs) -> list[dict[str, Any]]:
         """No new encoder packet this tick: repeat the last estimate of each mode, at the tick's instant."""
         self.counts["held"] += 1
@@ -285,7 +303,8 @@ class NavigationBridge:
         out: dict[str, Any] = {"health": dict(self.health.state), "counts": dict(self.counts)}
         for mode, rec in self.last_records.items():
             out.setdefault("estimate", {})[mode] = {k: rec[k] for k in ("t", "x_m", "y_m", "theta_rad", "valid")}
-        for name, feed in (("encoders", self.encoders), ("gyro", self.gyro), ("compass", self.compass)):
+        for name, feed in (("encoders", self.encoders), ("gyro", self.gyro), ("compass", self.compass),
+                           ("accel", self.accel)):
             if feed is not None:
                 age = None if feed.last_arrival_s is None else self.clock.now() - feed.last_arrival_s
                 out.setdefault("feeds", {})[name] = {"received": feed.received,

@@ -18,6 +18,10 @@ in its result is a checked fact, not an assumption::
      "comp": [t_s, bearing_deg, heading_rad, counter] | null,
      "health": {"robot": "ok", ...}, "est": "9f2c..."}
 
+and, only when the tick has an accelerometer increment (``[accel] enabled``),
+``"acc": [t0_s, t1_s, samples, saturated, first_s, last_s, dv_x_m_s, dv_y_m_s, ds_x_m, ds_y_m]``
+(:class:`~firmware_bridge.runtime.accel_feed.AccelIncrement`).
+
 Floats go through JSON as Python's shortest round-trip repr, so a decoded
 ``TickInputs`` equals the one that was encoded, bit for bit.
 """
@@ -33,6 +37,7 @@ from typing import Any
 
 from firmware_bridge.devices.samples import CompassSample
 from firmware_bridge.errors import DecodeError
+from firmware_bridge.runtime.accel_feed import AccelIncrement
 from firmware_bridge.runtime.feeds import OdometryIncrement
 
 __all__ = ["TickInputs", "inputs_to_event", "inputs_from_event", "records_digest"]
@@ -50,6 +55,7 @@ class TickInputs:
     dpsi_rad: float | None = None  # gyro rotation over the increment's interval (None: update A skipped)
     gyro_samples: int = 0  # gyro samples pushed to the feed so far
     compass: CompassSample | None = None  # the fresh compass reading fused (None: update B skipped)
+    accel: AccelIncrement | None = None  # the accelerometer over the increment's interval (None: none, or not ok)
 
     @property
     def heading_rad(self) -> float | None:
@@ -87,6 +93,8 @@ def inputs_to_event(inputs: TickInputs, digest: str | None = None) -> dict[str, 
         "comp": None if comp is None else [comp.t_s, comp.bearing_deg, comp.heading_rad, comp.counter],
         "health": dict(inputs.health),
     }
+    if inputs.accel is not None:
+        ev["acc"] = inputs.accel.as_list()
     if digest is not None:
         ev["est"] = digest
     return ev
@@ -117,7 +125,20 @@ def inputs_from_event(ev: Mapping[str, Any]) -> TickInputs:
             raise DecodeError(f"tick event: compass counter is not a whole number: {r[3]!r}")
         comp = CompassSample(_num(r[0], "comp"), _num(r[1], "comp"), _num(r[2], "comp"), r[3])
     return TickInputs(index=i, now_s=_num(ev.get("now"), "now"), link=link, health=dict(health), increment=inc,
-                      dpsi_rad=_opt_num(ev.get("dpsi"), "dpsi"), gyro_samples=gyro_n, compass=comp)
+                      dpsi_rad=_opt_num(ev.get("dpsi"), "dpsi"), gyro_samples=gyro_n, compass=comp,
+                      accel=_accel_from(ev.get("acc")))
+
+
+def _accel_from(v: Any) -> AccelIncrement | None:
+    """The ``acc`` row of a tick event (absent: no accelerometer increment that tick)."""
+    r = _row(v, 10, "acc")
+    if r is None:
+        return None
+    for k in (2, 3):
+        if isinstance(r[k], bool) or not isinstance(r[k], int) or r[k] < 0:
+            raise DecodeError(f"tick event: acc sample count is not a whole number >= 0: {r[k]!r}")
+    t0, t1, first, last, dvx, dvy, dsx, dsy = (_num(r[k], "acc") for k in (0, 1, 4, 5, 6, 7, 8, 9))
+    return AccelIncrement(t0, t1, r[2], r[3], first, last, dvx, dvy, dsx, dsy)
 
 
 def _flat(v: Any, floats: list[float], other: list[str]) -> None:

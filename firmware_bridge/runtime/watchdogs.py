@@ -147,7 +147,7 @@ def rotating(rate_rad_s: Callable[[], float | None], threshold_rad_s: float = 0.
     return check
 
 
-def attach_stuck_detectors(encoders: Any, gyro: Any = None, compass: Any = None, *,
+def attach_stuck_detectors(encoders: Any, gyro: Any = None, compass: Any = None, *, accel: Any = None,
                            limits: dict[str, StuckLimits] | None = None) -> dict[str, StuckDetector]:
     """Give each feed its detector (``feed.stuck``), each judged by what the *other* inputs report.
 
@@ -162,4 +162,6 @@ def attach_stuck_detectors(encoders: Any, gyro: Any = None, compass: Any = None,
         out["gyro"] = gyro.stuck = StuckDetector("gyro", lim["gyro"], moving=lambda: encoders.moving)
     if compass is not None:
         out["compass"] = compass.stuck = StuckDetector("compass", lim["compass"], moving=lambda: encoders.turning)
+    if accel is not None:
+        out["accel"] = accel.stuck = StuckDetector("accel", lim["accel"], moving=lambda: encoders.moving)
     return out
