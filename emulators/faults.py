@@ -15,8 +15,8 @@ in the standard campaign and what the bridge should show while it lasts::
     bump             heading kick + shove (instant)      i2c_errors      EIO on compass and ADC reads
     p2os_corrupt     bit flips on the P2OS receive side  p2os_split      1-byte reads, duplicated chunks
     i2c_garbage      corrupt / truncated / stalled I2C reads
-    accel_stuck      ADXL345 codes frozen (ACCEL_FAULTS)   accel_dead      NACK on every transaction
-    accel_garbage    random bytes on every ADXL345 read
+    accel_stuck      ADXL345 codes frozen                  accel_dead      NACK on every transaction
+    accel_garbage    random bytes on every ADXL345 read   (ACCEL_FAULT_SPECS: need [accel] enabled)
 
 :func:`run_campaign` drives one route (lockstep, SimClock) with the faults and
 once without, and reports per fault: the count (samples or ticks it touched),
@@ -47,11 +47,12 @@ from firmware_bridge.config import BridgeConfig, default_config
 from firmware_bridge.runtime.assembly import build_station
 from firmware_bridge.runtime.clock import SimClock
 from firmware_bridge.runtime.missions import make_mission
+from firmware_bridge.runtime.simulate import accel_rig_options
 from firmware_bridge.transport.faults import FaultSchedule, FaultTaps, FaultWindow
 
 __all__ = ["Fault", "FaultSpec", "SensorFault", "TransportFault", "FAULT_SPECS", "FAULTS", "SENSOR_FAULTS",
-           "ACCEL_FAULTS", "TRANSPORT_FAULTS", "STANDARD_CAMPAIGN", "FaultCampaign", "CampaignResult",
-           "run_campaign", "format_table", "run_soak", "consistency_summary"]
+           "ACCEL_FAULTS", "ACCEL_FAULT_SPECS", "ACCEL_CAMPAIGN", "TRANSPORT_FAULTS", "STANDARD_CAMPAIGN",
+           "FaultCampaign", "CampaignResult", "run_campaign", "format_table", "run_soak", "consistency_summary"]
 
 Switch = Callable[[EmulatedRig], None]
 
@@ -151,21 +152,24 @@ FAULT_SPECS: tuple[FaultSpec, ...] = (
     TransportFault("i2c_garbage", "i2c", (("corrupt", 0.2, "rx"), ("truncate", 0.1, "rx"), ("stall", 0.1, "rx")),
                    3.0, ("compass", ("ok", "stale"))),
 )
-FAULTS: dict[str, FaultSpec] = {spec.name: spec for spec in FAULT_SPECS}
+#: The accelerometer's faults: they switch ``rig.accel`` (an :class:`~emulators.adxl345.Adxl345Emulator`),
+#: which the rig builds only with ``[accel] enabled`` (``RigOptions(accel=True)``), so they are not in
+#: FAULT_SPECS / SENSOR_FAULTS (the standard campaign and the soak's default draw); a campaign or soak
+#: whose config enables the accelerometer takes them (:data:`ACCEL_CAMPAIGN`). Stuck: frozen codes while
+#: the robot moves (the stuck detector's 20 identical samples, 0.2 s); dead and garbage: no good sample
+#: for ``[accel] stale_after_s``; each recovers at the first good drain (a FIFO that overran meanwhile
+#: is counted in the driver's ``overruns`` / ``samples_lost``).
+ACCEL_FAULT_SPECS: tuple[SensorFault, ...] = (
+    SensorFault("accel_stuck", *_set("accel", "stuck", True, False), 3.0, ("accel", ("stuck",))),
+    SensorFault("accel_dead", *_set("accel", "dead", True, False), 3.0, ("accel", ("stale",))),
+    SensorFault("accel_garbage", *_set("accel", "garbage", True, False), 3.0, ("accel", ("stale",))),
+)
+FAULTS: dict[str, FaultSpec] = {spec.name: spec for spec in FAULT_SPECS + ACCEL_FAULT_SPECS}
 #: the sensor / transport faults by name (views of FAULT_SPECS)
 SENSOR_FAULTS: dict[str, SensorFault] = {s.name: s for s in FAULT_SPECS if isinstance(s, SensorFault)}
 TRANSPORT_FAULTS: dict[str, TransportFault] = {s.name: s for s in FAULT_SPECS if isinstance(s, TransportFault)}
-
-
-#: The accelerometer's faults, in the same shape: they switch ``rig.accel`` (an
-#: :class:`~emulators.adxl345.Adxl345Emulator`), which the rig does not build yet, so they are
-#: not in SENSOR_FAULTS (a campaign or soak would draw them); they join it, with durations and
-#: expected health, once the station reads the accelerometer (issue 18, update C).
-ACCEL_FAULTS: dict[str, tuple[Switch, Switch]] = {
-    "accel_stuck": _set("accel", "stuck", True, False),
-    "accel_dead": _set("accel", "dead", True, False),
-    "accel_garbage": _set("accel", "garbage", True, False),
-}
+#: the accelerometer's switches by name, (on, off)
+ACCEL_FAULTS: dict[str, tuple[Switch, Switch]] = {s.name: (s.on, s.off) for s in ACCEL_FAULT_SPECS}
 
 
 @dataclass(frozen=True, slots=True)
@@ -192,6 +196,9 @@ class Fault:
 #: every fault once, 18 s apart from t = 15 s (times relative to the start of the drive)
 STANDARD_CAMPAIGN: tuple[Fault, ...] = tuple(Fault(spec.name, 15.0 + 18.0 * k, spec.duration_s)
                                              for k, spec in enumerate(FAULT_SPECS))
+#: the accelerometer's faults, 18 s apart after the standard campaign (needs [accel] enabled)
+ACCEL_CAMPAIGN: tuple[Fault, ...] = tuple(Fault(spec.name, 15.0 + 18.0 * (len(FAULT_SPECS) + k), spec.duration_s)
+                                          for k, spec in enumerate(ACCEL_FAULT_SPECS))
 
 
 class FaultCampaign:
@@ -244,6 +251,13 @@ class _ErrorCounter(logging.Handler):
         self.n += 1
 
 
+def _check_accel_faults(names: list[str], cfg: BridgeConfig) -> None:
+    wanted = [n for n in names if n in ACCEL_FAULTS]
+    if wanted and not cfg.accel.enabled:
+        raise ValueError(f"{', '.join(wanted)}: accelerometer faults need [accel] enabled in the config "
+                         "(the rig has no ADXL345 without it)")
+
+
 def _spd(cov: list[list[float]]) -> bool:
     c = np.asarray(cov, dtype=float)
     if not np.all(np.isfinite(c)) or not np.allclose(c, c.T, rtol=1e-9, atol=1e-15):
@@ -258,7 +272,8 @@ def _spd(cov: list[list[float]]) -> bool:
 def _drive(faults: list[Fault], *, seed: int, route: str, laps: int, cfg: BridgeConfig, mode: str,
            transport_seed: int) -> dict[str, Any]:
     clock = SimClock()
-    rig = EmulatedRig(clock, RigOptions(seed=seed, can_enabled=cfg.gyro.source == "can-adc"))
+    rig = EmulatedRig(clock, RigOptions(seed=seed, can_enabled=cfg.gyro.source == "can-adc",
+                                        **accel_rig_options(cfg)))
     schedules = {k: FaultSchedule(clock, seed=transport_seed + i) for i, k in enumerate(("stream", "i2c", "can"))}
     taps = FaultTaps(**schedules)
     recs: list[dict[str, Any]] = []
@@ -301,6 +316,7 @@ def _drive(faults: list[Fault], *, seed: int, route: str, laps: int, cfg: Bridge
     counts = {"bridge": dict(station.bridge.counts), "robot": dict(station.robot.stats),
               "robot_decoder": dict(getattr(station.robot.decoder, "stats", {})),
               "compass": dict(station.compass.stats) if station.compass is not None else {},
+              "accel": dict(station.accel.stats) if station.accel is not None else {},
               "gyro": vars(station.gyro_source.stats).copy() if station.gyro_source is not None else {},
               "transport": {k: dict(s.counts) for k, s in schedules.items()},
               "emulator": dict(rig.pioneer.stats), "filter": dict(station.filters[mode].counts),
@@ -364,6 +380,7 @@ def run_campaign(faults: tuple[Fault, ...] | list[Fault] = STANDARD_CAMPAIGN, *,
     """Drive ``route`` with ``faults`` and once without; one assessed row per fault."""
     cfg = config or default_config()
     faults = sorted(faults, key=lambda f: f.start_s)
+    _check_accel_faults([f.name for f in faults], cfg)
     run = _drive(faults, seed=seed, route=route, laps=laps, cfg=cfg, mode=mode, transport_seed=transport_seed)
     clean = _drive([], seed=seed, route=route, laps=laps, cfg=cfg, mode=mode, transport_seed=transport_seed)
     rows = [_assess(f, run, clean, settle_s) for f in faults]
@@ -398,10 +415,13 @@ def _rss_bytes() -> int:
 
 
 def _queue_sizes(station: Any, rig: EmulatedRig) -> dict[str, int]:
-    return {"encoder_feed": len(station.encoders._pending),
-            "clock_heap": len(station.clock._heap), "truth_rows": len(rig.world.truth),
-            "commands_seen": len(rig.pioneer.commands_seen),
-            "gyro_integrator": len(station.gyro_feed._integrator)}  # samples held (GyroIntegrator.__len__)
+    sizes = {"encoder_feed": len(station.encoders._pending),
+             "clock_heap": len(station.clock._heap), "truth_rows": len(rig.world.truth),
+             "commands_seen": len(rig.pioneer.commands_seen),
+             "gyro_integrator": len(station.gyro_feed._integrator)}  # samples held (GyroIntegrator.__len__)
+    if station.accel_feed is not None:
+        sizes["accel_feed"] = len(station.accel_feed)
+    return sizes
 
 
 def consistency_summary(samples: list[dict[str, Any]]) -> dict[str, Any]:
@@ -458,7 +478,7 @@ def run_soak(duration_s: float, *, seed: int = 1, sample_every_s: float = 300.0,
     cfg = config or default_config()
     rng = _random.Random(seed)
     clock = SimClock()
-    rig = EmulatedRig(clock, rig_options or RigOptions(seed=seed, can_enabled=False))
+    rig = EmulatedRig(clock, rig_options or RigOptions(seed=seed, can_enabled=False, **accel_rig_options(cfg)))
     t_end_faults = duration_s if transport_faults else 30.0  # an empty schedule
     stream_faults = FaultSchedule.random(clock, seed=seed, start_s=30.0, end_s=t_end_faults,
                                          kinds=("corrupt", "drop", "split", "duplicate", "truncate"),
@@ -475,9 +495,12 @@ def run_soak(duration_s: float, *, seed: int = 1, sample_every_s: float = 300.0,
     taps = FaultTaps(stream=stream_faults, i2c=i2c_faults, inner=capture)
     sensor_names = [n for n in SENSOR_FAULTS if n != "encoders_frozen"] if sensor_faults is None \
         else list(sensor_faults)
+    if sensor_faults is None and cfg.accel.enabled:
+        sensor_names += list(ACCEL_FAULTS)
     for name in sensor_names:
-        if name not in SENSOR_FAULTS:
-            raise ValueError(f"unknown sensor fault {name!r}; valid: {', '.join(SENSOR_FAULTS)}")
+        if name not in SENSOR_FAULTS and name not in ACCEL_FAULTS:
+            raise ValueError(f"unknown sensor fault {name!r}; valid: {', '.join([*SENSOR_FAULTS, *ACCEL_FAULTS])}")
+    _check_accel_faults(sensor_names, cfg)
     faults, t = [], 60.0
     while sensor_names and t < duration_s - 60.0:
         faults.append(Fault(rng.choice(sensor_names), t, rng.uniform(0.5, 5.0)))

@@ -6,6 +6,7 @@ clock::
     World (truth) --> PioneerEmulator  <--StreamPair-->  "emu:pioneer"   (P2OS bytes)
            |------> Cmps03Emulator (0x60) --+
            |------> Crs03Emulator --> Ads1115Emulator (0x48) --+--> EmulatedSMBus  "emu:i2c"
+           |------> WorldAccelSource --> Adxl345Emulator (0x53) -+   (with ``accel``)
            |                     +--> CanAdcNode --> python-can virtual channel     "emu:can"
            |                     +--> GYROpac samples in the Pioneer's 0x98 packets
 
@@ -20,13 +21,14 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from emulators.ads1115 import Ads1115Emulator
+from emulators.adxl345 import Adxl345Emulator, WorldAccelSource
 from emulators.can_adc_node import CanAdcNode
 from emulators.cmps03 import Cmps03Emulator
 from emulators.crs03 import Crs03Emulator
 from emulators.i2c import EmulatedSMBus
 from emulators.pioneer import PioneerEmulator
 from emulators.stream import StreamPair
-from emulators.world import NonSystematicErrors, SystematicErrors, World, WorldParams
+from emulators.world import FLOORS, NonSystematicErrors, SystematicErrors, World, WorldParams
 from firmware_bridge.devices.crs03 import ADC10_5V
 from firmware_bridge.devices.robot_params import model_params
 from firmware_bridge.runtime.clock import Clock
@@ -59,10 +61,19 @@ class RigOptions:
     robot_model: str = "p2dx"  # the robot's SYNC2 subtype, CONFIGpac and SIP units
     robot_name: str = "FakeP2"  # the robot's name (SYNC2 reply, CONFIGpac)
     robot_serial: str = "FBEMU001"  # its serial number (CONFIGpac)
+    #: an ADXL345 on the I2C bus ([accel] enabled): its address and the mounting point from the
+    #: wheel-axis centre ([accel] lever_arm_m, x forward, y left, z up, metres)
+    accel: bool = False
+    accel_address: int = 0x53
+    accel_lever_arm_m: tuple[float, ...] = (0.10, 0.0, 0.05)
+    #: the floor's slip and bumps (emulators.world.FLOORS): "default" (today's), "slippery"
+    floor: str = "default"
 
     def world_params(self) -> WorldParams:
         if self.errors not in ("table1", "none"):
             raise ValueError(f"errors must be 'table1' or 'none', got {self.errors!r}")
+        if self.floor not in FLOORS:
+            raise ValueError(f"floor must be one of {', '.join(FLOORS)}, got {self.floor!r}")
         overrides = dict(self.world_overrides)  # another model's wheelbase (the p2dx/p3dx 357 mm stays as it was)
         if abs(model_params(self.robot_model).wheelbase_m - WorldParams().nominal_wheelbase_m) > 1e-3:
             overrides.setdefault("nominal_wheelbase_m", model_params(self.robot_model).wheelbase_m)
@@ -75,6 +86,8 @@ class RigOptions:
             changes["systematic"] = self.systematic
         if not self.nonsystematic:
             changes["nonsystematic"] = NonSystematicErrors()
+        elif self.floor != "default":
+            changes["nonsystematic"] = FLOORS[self.floor]()
         if changes:
             from dataclasses import replace
 
@@ -129,7 +142,7 @@ class _MeanYawRate:
 
 
 class EmulatedRig:
-    """The Pioneer-II with its CMPS03 and CRS03, in software."""
+    """The Pioneer-II with its CMPS03 and CRS03 (and an ADXL345 with ``accel``), in software."""
 
     def __init__(self, clock: Clock, options: RigOptions | None = None) -> None:
         self.clock = clock
@@ -153,6 +166,13 @@ class EmulatedRig:
         self.i2c = EmulatedSMBus(bus=1)
         self.i2c.attach(0x60, self.compass)
         self.i2c.attach(0x48, self.adc)
+        self.accel: Adxl345Emulator | None = None
+        if o.accel:
+            # a small mounting tilt (roll, pitch) the driver does not know: gravity leaks into x and y
+            src = WorldAccelSource(self.world, lever_arm_m=o.accel_lever_arm_m, tilt_rad=(0.003, -0.002))
+            self.accel = Adxl345Emulator(src, clock=clock, noise_scale=1.0, moving=src.moving,
+                                         vibration_m_s2=(0.05, 0.05, 0.1), seed=o.seed * 7919 + 3)
+            self.i2c.attach(o.accel_address, self.accel)
         self.can_channel = f"emu-gyro-{uuid.uuid4().hex[:8]}"
         self.can_node = CanAdcNode(clock, self.gyro.voltage, channel=self.can_channel,
                                    rate_hz=o.can_rate_hz) if o.can_enabled else None
@@ -222,6 +242,10 @@ class EmulatedRig:
     def bumps_applied(self) -> int:
         return self.world.bumps_applied
 
+    @property
+    def slip_episodes(self) -> int:
+        return self.world.slip_episodes
+
     def bearing_at_start_deg(self) -> float:
         return self.world.params.bearing_at_theta0_deg
 
@@ -231,7 +255,7 @@ class EmulatedRig:
         self.closed = True
         if self._gyropac_timer is not None:
             self._gyropac_timer.cancel()
-        for part in (self.can_node, self.gyro, self.compass, self.adc, self.pioneer, self.world):
+        for part in (self.can_node, self.gyro, self.compass, self.adc, self.accel, self.pioneer, self.world):
             close = getattr(part, "close", None)
             if close is not None:
                 close()

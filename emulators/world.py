@@ -8,10 +8,11 @@
   ``1 + eps_i``, the true wheelbase ``B_nominal + b``, and the gyro and compass
   error parameters that the sensor emulators apply;
 * non-systematic errors (:class:`NonSystematicErrors`): wheel slip whose
-  variance grows with the distance each wheel rolls, and bumps (heading and
-  sideways position kicks) arriving as a Poisson process in distance and/or
-  time, drawn from a seeded RNG, so a run is deterministic given the seed and
-  the same sequence of calls;
+  variance grows with the distance each wheel rolls, slip episodes (patches where
+  the wheels lose a fraction of their rotation, a Poisson process in distance;
+  the ``slippery`` floor), and bumps (heading and sideways position kicks)
+  arriving as a Poisson process in distance and/or time, drawn from seeded RNGs,
+  so a run is deterministic given the seed and the same sequence of calls;
 * the truth record ``(t, x, y, theta, v, omega)`` every ``truth_record_period_s``
   into a fixed-size ring buffer (memory-flat for 24 h runs) and optionally
   streamed to a callback.
@@ -20,6 +21,7 @@ Conventions::
 
     map frame:   x, y in metres; theta counter-clockwise from +x, radians, unwrapped
     slip:        ground_i = rotation_i + N(0, slip_var_m2_per_m * |rotation_i|)   per wheel
+    episode:     ground_i = (1 - f_i) * rotation_i   while an episode lasts (f_i its loss fraction)
     gyro:        rate_meas = (1 + gyro_scale_error) * true_rate + gyro_bias_rad_s  (+ the emulator's noise)
     compass:     true_bearing_deg = wrap_360(bearing_at_theta0_deg - degrees(theta))
                  (clockwise from magnetic north; default 0: the map +x axis faces
@@ -56,6 +58,7 @@ __all__ = [
     "NonSystematicErrors",
     "GyroErrorParams",
     "WorldParams",
+    "FLOORS",
     "TruthSample",
     "TruthRecord",
     "World",
@@ -127,6 +130,16 @@ class NonSystematicErrors:
     the robot sideways by N(0, bump_position_sigma_m^2), spread evenly over
     ``bump_duration_s`` (0 = instantaneous) so that a gyro sampling the true
     rate sees it. Encoders never see a bump.
+
+    Slip episodes start at ``slip_episode_rate_per_m`` per metre of wheel travel
+    (counted between episodes) and last ``slip_episode_length_m`` of it; during
+    one, each wheel's ground travel is ``1 - f_i`` times its rotation (the
+    encoders count the rotation): ``f = clip(N(slip_episode_loss_mean,
+    slip_episode_loss_sigma^2), 0, 0.9)`` common to both wheels, the left and
+    right wheels ``f -/+ d/2`` with ``d ~ N(0, slip_episode_diff_sigma^2)``,
+    drawn once per episode. The common part moves the robot less than the
+    encoders say (seen by no sensor but an accelerometer); the differential
+    part turns it (seen by the gyro).
     """
 
     slip_var_m2_per_m: float = 0.0
@@ -135,19 +148,45 @@ class NonSystematicErrors:
     bump_heading_sigma_rad: float = 0.0
     bump_position_sigma_m: float = 0.0
     bump_duration_s: float = 0.1
+    slip_episode_rate_per_m: float = 0.0
+    slip_episode_length_m: float = 0.3
+    slip_episode_loss_mean: float = 0.0
+    slip_episode_loss_sigma: float = 0.0
+    slip_episode_diff_sigma: float = 0.0
 
     def __post_init__(self) -> None:
         for name in ("slip_var_m2_per_m", "bump_rate_per_m", "bump_rate_per_s",
-                     "bump_heading_sigma_rad", "bump_position_sigma_m", "bump_duration_s"):
+                     "bump_heading_sigma_rad", "bump_position_sigma_m", "bump_duration_s",
+                     "slip_episode_rate_per_m", "slip_episode_length_m", "slip_episode_loss_mean",
+                     "slip_episode_loss_sigma", "slip_episode_diff_sigma"):
             value = getattr(self, name)
             if not (value >= 0.0 and math.isfinite(value)):
                 raise ValueError(f"{name} must be finite and >= 0, got {value!r}")
+        if self.slip_episode_rate_per_m > 0.0 and not self.slip_episode_length_m > 0.0:
+            raise ValueError("slip_episode_length_m must be > 0 when slip episodes are on")
 
     @classmethod
     def typical(cls) -> NonSystematicErrors:
         """An indoor floor (assumption): 1 mm/sqrt(m) slip per wheel, a bump every 50 m."""
         return cls(slip_var_m2_per_m=1e-6, bump_rate_per_m=0.02, bump_heading_sigma_rad=math.radians(0.5),
                    bump_position_sigma_m=0.005)
+
+    @classmethod
+    def slippery(cls) -> NonSystematicErrors:
+        """A slippery floor (assumption; ``simulate --floor slippery``): the typical floor's white slip,
+        plus a slip episode every 5 m of travel on average (0.2 per m, counted between episodes), each
+        over 0.25 m of wheel rotation, the wheels losing 5 % (sigma 2.5 %) of it in common and 2 %
+        (sigma) between them: about 12 mm of forward travel the encoders count and the robot does not
+        make, and a heading kick of about 0.8 deg, per episode; and bumps five times as often (one per
+        10 m) and twice as strong (1 deg, 10 mm sigma)."""
+        return cls(slip_var_m2_per_m=1e-6, bump_rate_per_m=0.1, bump_heading_sigma_rad=math.radians(1.0),
+                   bump_position_sigma_m=0.01, slip_episode_rate_per_m=0.2, slip_episode_length_m=0.25,
+                   slip_episode_loss_mean=0.05, slip_episode_loss_sigma=0.025, slip_episode_diff_sigma=0.02)
+
+
+#: the floors ``simulate --floor`` offers: name -> its NonSystematicErrors ("default" is today's floor)
+FLOORS: dict[str, Callable[[], NonSystematicErrors]] = {"default": NonSystematicErrors.typical,
+                                                          "slippery": NonSystematicErrors.slippery}
 
 
 @dataclass(frozen=True, slots=True)
@@ -321,6 +360,13 @@ class World(DiffDriveBody):
         self._m_to_bump = self._draw_gap(ns.bump_rate_per_m)
         self._s_to_bump = self._draw_gap(ns.bump_rate_per_s)
         self._bumps: list[_Bump] = []
+        self.slip_episodes = 0  # slip episodes started
+        self._episode_rate_per_m = ns.slip_episode_rate_per_m
+        self._episode_left_m = 0.0  # wheel travel left in the episode in progress
+        self._episode_loss = (0.0, 0.0)  # its loss fractions (left, right)
+        if self._episode_rate_per_m > 0.0:  # its own stream: the other draws stay as they were without episodes
+            self._episode_rng = np.random.default_rng(np.random.SeedSequence(self.params.seed, spawn_key=(3,)))
+            self._m_to_episode = float(self._episode_rng.exponential(1.0 / self._episode_rate_per_m))
         self._t0_s = t0_s
         self._record_k = 0
         self._record()  # the initial state at t0
@@ -388,6 +434,10 @@ class World(DiffDriveBody):
                 slip_left_m += sigma * math.sqrt(abs(d_left_m)) * self._slip_normal()
             if d_right_m != 0.0:
                 slip_right_m += sigma * math.sqrt(abs(d_right_m)) * self._slip_normal()
+        if self._episode_rate_per_m > 0.0:
+            share_left, share_right = self._episode_shares(0.5 * (abs(d_left_m) + abs(d_right_m)))
+            slip_left_m -= share_left * d_left_m
+            slip_right_m -= share_right * d_right_m
         super().move_wheels(d_left_m, d_right_m, slip_left_m, slip_right_m)
         rate_per_m = self.params.nonsystematic.bump_rate_per_m
         if rate_per_m > 0.0:
@@ -395,6 +445,35 @@ class World(DiffDriveBody):
             while self._m_to_bump <= 0.0:
                 self._m_to_bump += self._draw_gap(rate_per_m)
                 self._start_random_bump()
+
+    def _episode_shares(self, d_m: float) -> tuple[float, float]:
+        """The loss fractions of each wheel averaged over the next ``d_m`` of travel (episodes start and
+        end inside a step by distance), advancing the episode process."""
+        if d_m <= 0.0:
+            return 0.0, 0.0
+        ns = self.params.nonsystematic
+        rng = self._episode_rng
+        left = right = 0.0
+        remaining = d_m
+        while remaining > 0.0:
+            if self._episode_left_m > 0.0:
+                take = min(remaining, self._episode_left_m)
+                self._episode_left_m -= take
+                left += self._episode_loss[0] * take
+                right += self._episode_loss[1] * take
+            else:
+                take = min(remaining, self._m_to_episode)
+                self._m_to_episode -= take
+                if self._m_to_episode <= 0.0:
+                    f = min(max(ns.slip_episode_loss_mean + ns.slip_episode_loss_sigma * float(rng.standard_normal()),
+                                0.0), 0.9)
+                    d = ns.slip_episode_diff_sigma * float(rng.standard_normal())
+                    self._episode_loss = (min(max(f - 0.5 * d, 0.0), 0.95), min(max(f + 0.5 * d, 0.0), 0.95))
+                    self._episode_left_m = ns.slip_episode_length_m
+                    self._m_to_episode = float(rng.exponential(1.0 / self._episode_rate_per_m))
+                    self.slip_episodes += 1
+            remaining -= take
+        return left / d_m, right / d_m
 
     def _advance(self, t_end: float) -> None:
         t_start = self.t_s

@@ -32,6 +32,8 @@ log = logging.getLogger("firmware_bridge")
 
 MODES = A.MODES
 ROUTES = ("rectangle", "umbmark-cw", "umbmark-ccw", "figure-eight", "random", "idle")
+#: ``simulate --floor``: the emulated world's floors (emulators.world.FLOORS; a test keeps the two equal)
+FLOOR_NAMES = ("default", "slippery")
 
 
 def _load_config(path: str | None) -> Any:
@@ -86,6 +88,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--errors", choices=["table1", "none"], default="table1",
                    help="systematic errors drawn inside the paper's Table 1 ranges, or none")
     s.add_argument("--no-slip", action="store_true", help="no wheel slip and no bumps")
+    s.add_argument("--floor", choices=list(FLOOR_NAMES), default="default",
+                   help="the floor's wheel slip and bumps: default (today's), slippery (slip episodes and "
+                        "bumps several times larger; see the README)")
     s.add_argument("--compass-noise-deg", type=A.number(0, 180), default=1.0, metavar="D",
                    help="white noise of one compass reading, degrees >= 0 (default 1)")
     s.add_argument("--gyro-source", choices=["i2c-adc", "can-adc", "gyropac"], help="override the config's")
@@ -225,6 +230,8 @@ def _check_combinations(args: argparse.Namespace) -> None:
 
         if args.laps is not None and "laps" not in route_parameters(args.route):
             error(f"argument --laps: route {args.route} has no laps")
+        if args.no_slip and args.floor != "default":
+            error(f"argument --floor: --no-slip takes slip and bumps away, --floor {args.floor} adds them")
         if args.plot:
             try:
                 import matplotlib  # noqa: F401 - only to know it is there before the runs

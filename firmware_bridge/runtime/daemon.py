@@ -255,8 +255,11 @@ def _run_locked(cfg: BridgeConfig, *, duration_s: float | None, out: str | None,
     rig = sinks = capture = None
     try:
         urls = [cfg.robot.transport] + ([cfg.compass.transport] if cfg.compass.enabled else []) + \
-            ([cfg.gyro.transport] if cfg.gyro.enabled and cfg.gyro.source != "gyropac" else [])
+            ([cfg.gyro.transport] if cfg.gyro.enabled and cfg.gyro.source != "gyropac" else []) + \
+            ([cfg.accel.transport] if cfg.accel.enabled else [])
         if any(parse_url(u).scheme == "emu" for u in urls):
+            from firmware_bridge.runtime.simulate import accel_rig_options
+
             plugin = load_plugin("emu")
             e = cfg.emulation
             # in real time only what this config reads is emulated, at a 20 ms controller loop (CPU)
@@ -265,7 +268,8 @@ def _run_locked(cfg: BridgeConfig, *, duration_s: float | None, out: str | None,
                                                             gyropac_enabled=cfg.gyro.source == "gyropac",
                                                             control_period_s=0.02, encoder_packets=e.encoder_packets,
                                                             robot_model=e.robot_model, robot_name=e.robot_name,
-                                                            robot_serial=e.robot_serial))
+                                                            robot_serial=e.robot_serial,
+                                                            **accel_rig_options(cfg)))
         sinks = build_sinks(cfg, out=out, threaded=True, clock=clock, rig=rig, mcap=mcap, foxglove=foxglove)
         capture_file = capture_path or cfg.capture.file
         if capture_file:

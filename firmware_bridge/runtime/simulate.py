@@ -31,12 +31,12 @@ from firmware_bridge.estimation.ikf import MODES
 from firmware_bridge.runtime.assembly import build_station
 from firmware_bridge.runtime.clock import SimClock
 from firmware_bridge.runtime.missions import route_mission
-from firmware_bridge.transport.registry import UrlOpeners, load_emulator_backend
+from firmware_bridge.transport.registry import UrlOpeners, load_emulator_backend, parse_url
 
 log = logging.getLogger(__name__)
 
 __all__ = ["RunSpec", "RunResult", "simulate_run", "simulate_many", "summarize", "chi2_mean_bounds",
-           "CALIBRATION_NAMES"]
+           "CALIBRATION_NAMES", "accel_rig_options"]
 
 CALIBRATION_NAMES = ("eps_r", "eps_l", "b_m", "eps_g", "bias_g_rad_s")
 MAX_ROUTE_S = 6 * 3600.0
@@ -70,6 +70,7 @@ class RunSpec:
     nonsystematic: bool = True
     compass_noise_deg: float = 1.0
     gyro_noise_density_deg_s_rthz: float = 0.05  # the emulated gyro's white rate noise (issue 16: tune's truth)
+    floor: str = "default"  # the world's slip and bumps (emulators.world.FLOORS): "default", "slippery"
     capture_path: str | None = None
     config: BridgeConfig | None = None
     keep_trajectories: bool = False
@@ -97,6 +98,13 @@ def _pose_nees(e: np.ndarray, cov: Any) -> float:
         return math.inf
 
 
+def accel_rig_options(cfg: BridgeConfig) -> dict[str, Any]:
+    """The emulated rig's ADXL345 as ``[accel]`` says (none unless it is enabled on an ``emu:`` bus)."""
+    if not cfg.accel.enabled or parse_url(cfg.accel.transport).scheme != "emu":
+        return {}
+    return {"accel": True, "accel_address": cfg.accel.address, "accel_lever_arm_m": tuple(cfg.accel.lever_arm_m)}
+
+
 def simulate_run(spec: RunSpec, *, on_record: Callable[[dict[str, Any]], None] | None = None,
                  on_station: Callable[[Any], None] | None = None) -> RunResult:
     """One lockstep run of the whole stack on one route and seed (``on_station(station)`` once it is built)."""
@@ -111,7 +119,8 @@ def simulate_run(spec: RunSpec, *, on_record: Callable[[dict[str, Any]], None] |
                                                     robot_serial=cfg.emulation.robot_serial,
                                                     can_enabled=cfg.gyro.source == "can-adc",
                                                     encoder_packets=cfg.emulation.encoder_packets,
-                                                    robot_model=cfg.emulation.robot_model))
+                                                    robot_model=cfg.emulation.robot_model,
+                                                    floor=spec.floor, **accel_rig_options(cfg)))
     records: dict[str, list[tuple[float, float, float, float, list[list[float]], dict[str, Any], dict]]] = {
         m: [] for m in spec.modes}
 
@@ -161,6 +170,8 @@ def simulate_run(spec: RunSpec, *, on_record: Callable[[dict[str, Any]], None] |
         truth_cal["bias_g_rad_s"] -= shift_rad_s
     counts = {"bridge": dict(station.bridge.counts), "robot": dict(station.robot.stats),
               "ticks": station.scheduler.ticks, "bumps": rig.bumps_applied}
+    if spec.floor != "default":
+        counts["slip_episodes"] = rig.slip_episodes
     rig.close()
     metrics: dict[str, dict[str, Any]] = {}
     trajectories: dict[str, np.ndarray] = {}

@@ -28,7 +28,8 @@ def _emulated(cfg: BridgeConfig, gyro_source: str | None) -> BridgeConfig:
         gyro = dataclasses.replace(gyro, source=gyro_source)
     gyro = dataclasses.replace(gyro, transport=_GYRO_TRANSPORT[gyro.source])
     return cfg.replace(robot=dataclasses.replace(cfg.robot, transport="emu:pioneer"),
-                       compass=dataclasses.replace(cfg.compass, transport="emu:i2c"), gyro=gyro)
+                       compass=dataclasses.replace(cfg.compass, transport="emu:i2c"), gyro=gyro,
+                       accel=dataclasses.replace(cfg.accel, transport="emu:i2c"))
 
 
 def format_summary(summary: dict[str, Any]) -> str:
@@ -116,6 +117,7 @@ def simulate_command(args: Any, cfg: BridgeConfig) -> int:
     specs = [RunSpec(route=args.route, seed=args.seed + i, modes=tuple(args.modes), laps=laps,
                      errors=args.errors, nonsystematic=not args.no_slip, compass_noise_deg=args.compass_noise_deg,
                      gyro_noise_density_deg_s_rthz=getattr(args, "gyro_noise_deg_s_rthz", 0.05),
+                     floor=getattr(args, "floor", "default"),
                      config=cfg, capture_path=args.capture if i == 0 else None,
                      keep_trajectories=bool(args.plot or args.out) and i == 0)
              for i in range(args.runs)]
