@@ -165,8 +165,8 @@ def build_parser() -> argparse.ArgumentParser:
     ci = csub.add_parser("inspect", help="per-interface counts, duration, rates, decode errors")
     ci.add_argument("file", help="the capture (.pcapng, rotated successors included)")
     ci.add_argument("--json", action="store_true", help="the report as JSON on stdout")
-    ce = csub.add_parser("export", help="decoded sensor log CSV (t_s,left_m,right_m,gyro_rad_s,compass_deg), "
-                                        "or ROS 2 messages in MCAP")
+    ce = csub.add_parser("export", help="decoded sensor log CSV (t_s,left_m,right_m,gyro_rad_s,compass_deg,"
+                                        "accel_x_m_s2,accel_y_m_s2), or ROS 2 messages in MCAP")
     ce.add_argument("file", help="the capture (.pcapng)")
     ce.add_argument("--csv", type=out_file, metavar="OUT", help="the sensor log to write; its folder must exist")
     ce.add_argument("--mcap", type=out_file, metavar="OUT.mcap",

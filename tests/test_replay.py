@@ -23,7 +23,7 @@ import pytest
 
 from firmware_bridge import cli
 from firmware_bridge.capture import linktypes as lt
-from firmware_bridge.capture.export import CSV_HEADER, export_csv, read_sensor_csv
+from firmware_bridge.capture.export import CSV_HEADER_V1, export_csv, read_sensor_csv
 from firmware_bridge.capture.replay import replay_capture
 from firmware_bridge.capture.replay_csv import replay_sensor_log
 from firmware_bridge.capture.writer import CaptureWriter
@@ -142,7 +142,7 @@ def test_csv_export_replays_to_the_capture_replay(live_i2c, tmp_path):
 
 
 def test_csv_wheelbase_header_overrides_the_config(tmp_path):
-    text = "\n".join(["# wheelbase_m=0.5", CSV_HEADER] + [f"{0.1 * k:.1f},{0.01 * k},{0.02 * k},," for k in range(1, 30)])
+    text = "\n".join(["# wheelbase_m=0.5", CSV_HEADER_V1] + [f"{0.1 * k:.1f},{0.01 * k},{0.02 * k},," for k in range(1, 30)])
     p = tmp_path / "turn.csv"
     p.write_text(text + "\n")
     res = replay_sensor_log(p, default_config(), modes=["odometry"])
@@ -152,12 +152,12 @@ def test_csv_wheelbase_header_overrides_the_config(tmp_path):
 
 @pytest.mark.parametrize("body, line, what", [
     ("t_s,left_m,right_m,gyro,compass_deg\n", 1, "header"),
-    (f"{CSV_HEADER}\n0.1,1,1,,\n0.1,2,2,,\n", 3, "does not increase"),
-    (f"{CSV_HEADER}\n0.1,nan,1,,\n", 2, "not finite"),
-    (f"{CSV_HEADER}\n0.1,1,1,,\n0.2,1,1\n", 3, "5 fields"),
-    (f"{CSV_HEADER}\n0.1,abc,1,,\n", 2, "not a number"),
-    (f"# wheelbase_m\n{CSV_HEADER}\n", 1, "key=value"),
-    (f"{CSV_HEADER}\n0.1,1,,,\n", 2, "together"),
+    (f"{CSV_HEADER_V1}\n0.1,1,1,,\n0.1,2,2,,\n", 3, "does not increase"),
+    (f"{CSV_HEADER_V1}\n0.1,nan,1,,\n", 2, "not finite"),
+    (f"{CSV_HEADER_V1}\n0.1,1,1,,\n0.2,1,1\n", 3, "5 fields"),
+    (f"{CSV_HEADER_V1}\n0.1,abc,1,,\n", 2, "not a number"),
+    (f"# wheelbase_m\n{CSV_HEADER_V1}\n", 1, "key=value"),
+    (f"{CSV_HEADER_V1}\n0.1,1,,,\n", 2, "together"),
 ])
 def test_bad_sensor_logs_name_the_line(tmp_path, body, line, what):
     p = tmp_path / "bad.csv"

@@ -6,17 +6,23 @@ Format (one row per instant at which at least one sensor reported)::
     # compass_offset_deg=123.4     theta_C = wrap(offset - bearing); absent: the first bearing
     # rate_hz=10.0                 optional: the tick rate of the run
     # tick_t0_s=2.24               optional: the first tick instant of the run
-    t_s,left_m,right_m,gyro_rad_s,compass_deg
-    2.2400000,12.0015,12.0007,,
-    2.2500000,,,0.0012,
-    2.3000000,,,0.0011,301.2
+    t_s,left_m,right_m,gyro_rad_s,compass_deg,accel_x_m_s2,accel_y_m_s2
+    2.2400000,12.0015,12.0007,,,,
+    2.2500000,,,0.0012,,,
+    2.3000000,,,0.0011,301.2,0.0213,-0.0042
 
 * ``t_s`` -- seconds on the run's clock, strictly increasing;
 * ``left_m``/``right_m`` -- cumulative distance each wheel's encoder reports
   (counts / nominal ticks per metre, systematic errors included);
 * ``gyro_rad_s`` -- rate, counter-clockwise positive (after the start-up null calibration);
 * ``compass_deg`` -- bearing, clockwise from north, as the CMPS03 reports it;
+* ``accel_x_m_s2``/``accel_y_m_s2`` -- one ADXL345 sample (``[accel] enabled``): the specific
+  force at the sensor in the body axes (x forward, y left), m/s^2, at the driver's stamp of the
+  sample; both empty in every row when the capture has no accelerometer;
 * an empty cell: no reading of that sensor at that time.
+
+A log written before the accelerometer columns (header ``t_s,...,compass_deg``, 5 fields) is
+read as before.
 
 :func:`export_csv` decodes a capture with the real codecs and drivers (the
 replay engine without filters) and writes the readings from the start of the
@@ -34,9 +40,12 @@ from typing import Any
 
 from firmware_bridge.errors import CaptureError
 
-__all__ = ["CSV_HEADER", "SensorRow", "export_csv", "export_mcap", "read_sensor_csv"]
+__all__ = ["CSV_HEADER", "CSV_HEADER_V1", "SensorRow", "export_csv", "export_mcap", "read_sensor_csv"]
 
-CSV_HEADER = "t_s,left_m,right_m,gyro_rad_s,compass_deg"
+CSV_HEADER = "t_s,left_m,right_m,gyro_rad_s,compass_deg,accel_x_m_s2,accel_y_m_s2"
+#: the header before the accelerometer columns (still read)
+CSV_HEADER_V1 = "t_s,left_m,right_m,gyro_rad_s,compass_deg"
+_FIELDS = {CSV_HEADER: 7, CSV_HEADER_V1: 5}
 _MAX_LINE = 4096
 _MAX_META = 64
 
@@ -48,6 +57,8 @@ class SensorRow:
     right_m: float | None
     gyro_rad_s: float | None
     compass_deg: float | None
+    accel_x_m_s2: float | None = None
+    accel_y_m_s2: float | None = None
 
 
 def _fmt(v: float | None) -> str:
@@ -64,11 +75,13 @@ def export_csv(capture_path: str | os.PathLike[str], out_csv: str | os.PathLike[
     def on_sample(kind: str, sample: Any, ticking: bool) -> None:
         if not ticking:
             return
-        row = rows.setdefault(sample.t_s, [None, None, None, None])
+        row = rows.setdefault(sample.t_s, [None, None, None, None, None, None])
         if kind == "encoder":
             row[0], row[1] = sample.left_m, sample.right_m
         elif kind == "gyro":
             row[2] = sample.rate_rad_s
+        elif kind == "accel":
+            row[4], row[5] = sample.ax_m_s2, sample.ay_m_s2
         else:
             row[3] = sample.bearing_deg
 
@@ -83,6 +96,8 @@ def export_csv(capture_path: str | os.PathLike[str], out_csv: str | os.PathLike[
         station.gyro_source.add_listener(lambda s: on_sample("gyro", s, ticking()))
     if station.compass_feed is not None:
         station.compass_feed.add_listener(lambda s: on_sample("compass", s, ticking()))
+    if station.accel_feed is not None:
+        station.accel_feed.add_listener(lambda s: on_sample("accel", s, ticking()))
     result = replay.run()
     meta = {"wheelbase_m": dcfg.robot.wheelbase_m, "rate_hz": dcfg.scheduler.rate_hz}
     if station.compass is not None and station.compass.heading_offset_deg is not None:
@@ -97,7 +112,7 @@ def export_csv(capture_path: str | os.PathLike[str], out_csv: str | os.PathLike[
         fh.write(CSV_HEADER + "\n")
         for t in sorted(rows):
             r = rows[t]
-            fh.write(f"{t!r},{_fmt(r[0])},{_fmt(r[1])},{_fmt(r[2])},{_fmt(r[3])}\n")
+            fh.write(f"{t!r},{_fmt(r[0])},{_fmt(r[1])},{_fmt(r[2])},{_fmt(r[3])},{_fmt(r[4])},{_fmt(r[5])}\n")
     return len(rows)
 
 
@@ -141,6 +156,7 @@ def read_sensor_csv(path: str | os.PathLike[str]) -> tuple[dict[str, float], lis
         raise CaptureError(f"cannot open: {exc.strerror or exc}", path=p) from None
     with fh:
         header_seen = False
+        n_fields = 0
         last_t = -math.inf
         line_no = 0
         while True:
@@ -166,16 +182,17 @@ def read_sensor_csv(path: str | os.PathLike[str]) -> tuple[dict[str, float], lis
                         raise CaptureError(f"line {line_no}: {key.strip()} has no value", path=p)
                     meta[key.strip()] = v
                     continue
-                if text != CSV_HEADER:
-                    raise CaptureError(f"line {line_no}: header must be exactly {CSV_HEADER!r}, got {text[:80]!r}",
-                                       path=p)
+                if text not in _FIELDS:
+                    raise CaptureError(f"line {line_no}: header must be exactly {CSV_HEADER!r} (or, without the "
+                                       f"accelerometer, {CSV_HEADER_V1!r}), got {text[:80]!r}", path=p)
                 header_seen = True
+                n_fields = _FIELDS[text]
                 continue
             if text == "":
                 continue
             cells = text.split(",")
-            if len(cells) != 5:
-                raise CaptureError(f"line {line_no}: expected 5 fields, got {len(cells)}", path=p)
+            if len(cells) != n_fields:
+                raise CaptureError(f"line {line_no}: expected {n_fields} fields, got {len(cells)}", path=p)
             t = _number(cells[0], "t_s", line_no, p)
             if t is None:
                 raise CaptureError(f"line {line_no}: t_s is empty", path=p)
@@ -188,7 +205,13 @@ def read_sensor_csv(path: str | os.PathLike[str]) -> tuple[dict[str, float], lis
                 raise CaptureError(f"line {line_no}: left_m and right_m must be given together", path=p)
             if comp is not None and not 0.0 <= comp < 360.0:
                 raise CaptureError(f"line {line_no}: compass_deg {comp!r} outside [0, 360)", path=p)
-            rows.append(SensorRow(t, left, right, gyro, comp))
+            ax = ay = None
+            if n_fields == 7:
+                ax, ay = (_number(c, n, line_no, p) for c, n in zip(cells[5:], ("accel_x_m_s2", "accel_y_m_s2")))
+                if (ax is None) != (ay is None):
+                    raise CaptureError(f"line {line_no}: accel_x_m_s2 and accel_y_m_s2 must be given together",
+                                       path=p)
+            rows.append(SensorRow(t, left, right, gyro, comp, ax, ay))
         if not header_seen:
             raise CaptureError(f"no header line {CSV_HEADER!r}", path=p)
     wb = meta.get("wheelbase_m")

@@ -50,7 +50,7 @@ EVENTS_INTERFACE = "events"
 
 
 #: the config sections a replay takes from the capture: what decodes the devices and what changes estimates
-RECORDED_SECTIONS = ("robot", "compass", "gyro", "scheduler", "filter")
+RECORDED_SECTIONS = ("robot", "compass", "gyro", "accel", "scheduler", "filter")
 
 
 def recorded_config(cfg: Any) -> dict[str, Any]:
@@ -60,9 +60,13 @@ def recorded_config(cfg: Any) -> dict[str, Any]:
 
 def device_config(cfg: Any, recorded: Any) -> Any:
     """``cfg`` with the sections the capture recorded (:data:`RECORDED_SECTIONS`), validated as a config
-    file would be, so that a hostile capture cannot hand the drivers nonsense: CaptureError names the key."""
+    file would be, so that a hostile capture cannot hand the drivers nonsense: CaptureError names the key.
+    A capture whose session recorded no ``accel`` section (made before the bridge read one) had no
+    accelerometer: it replays without one whatever ``cfg`` says."""
     if not isinstance(recorded, dict):
         return cfg
+    if "accel" not in recorded and cfg.accel.enabled:
+        cfg = cfg.replace(accel=dataclasses.replace(cfg.accel, enabled=False))
     from firmware_bridge.config import parse_config
 
     data: dict[str, Any] = {}
