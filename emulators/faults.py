@@ -477,6 +477,14 @@ def run_soak(duration_s: float, *, seed: int = 1, sample_every_s: float = 300.0,
 
     cfg = config or default_config()
     rng = _random.Random(seed)
+    sensor_names = [n for n in SENSOR_FAULTS if n != "encoders_frozen"] if sensor_faults is None \
+        else list(sensor_faults)
+    if sensor_faults is None and cfg.accel.enabled:
+        sensor_names += list(ACCEL_FAULTS)
+    for name in sensor_names:
+        if name not in SENSOR_FAULTS and name not in ACCEL_FAULTS:
+            raise ValueError(f"unknown sensor fault {name!r}; valid: {', '.join([*SENSOR_FAULTS, *ACCEL_FAULTS])}")
+    _check_accel_faults(sensor_names, cfg)
     clock = SimClock()
     rig = EmulatedRig(clock, rig_options or RigOptions(seed=seed, can_enabled=False, **accel_rig_options(cfg)))
     t_end_faults = duration_s if transport_faults else 30.0  # an empty schedule
@@ -493,14 +501,6 @@ def run_soak(duration_s: float, *, seed: int = 1, sample_every_s: float = 300.0,
 
         capture = CaptureSession(capture_path, clock=clock, threaded=False)
     taps = FaultTaps(stream=stream_faults, i2c=i2c_faults, inner=capture)
-    sensor_names = [n for n in SENSOR_FAULTS if n != "encoders_frozen"] if sensor_faults is None \
-        else list(sensor_faults)
-    if sensor_faults is None and cfg.accel.enabled:
-        sensor_names += list(ACCEL_FAULTS)
-    for name in sensor_names:
-        if name not in SENSOR_FAULTS and name not in ACCEL_FAULTS:
-            raise ValueError(f"unknown sensor fault {name!r}; valid: {', '.join([*SENSOR_FAULTS, *ACCEL_FAULTS])}")
-    _check_accel_faults(sensor_names, cfg)
     faults, t = [], 60.0
     while sensor_names and t < duration_s - 60.0:
         faults.append(Fault(rng.choice(sensor_names), t, rng.uniform(0.5, 5.0)))
