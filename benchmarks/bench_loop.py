@@ -23,6 +23,12 @@ the threaded sink) and, once the ticks run, measures for ``seconds``:
 * the clock-events thread's wake-ups a second: the clock's own count
   (``clock_wakeups_per_s``) and, independently, how often the kernel put that
   thread on a CPU (``events_thread_runs_per_s``, schedstat's third field).
+* with ``accel`` (``[accel] enabled``, the emulated ADXL345 at 100 Hz on the
+  I2C bus): the accelerometer reader thread's CPU (``reader-accel``, exact from
+  schedstat), the part of it spent inside the emulated bus (the ADXL345's
+  register file: on a robot the kernel's i2c-dev), and the rest, what the
+  daemon itself spends reading the FIFO (``accel_fifo_cpu_pct``: the driver's
+  50 drains a second, the feed, the stuck detector, the thread's wake-ups).
 
 Cases (``--matrix``)::
 
@@ -71,6 +77,7 @@ class LoopCase:
     gc_mode: str = "on"  # "on" | "off" | "freeze"
     fifo_priority: int = 0
     mcap: bool = False  # also the MCAP sink (ROS 2 messages of every record and raw sample) to a temp file
+    accel: bool = False  # [accel] enabled: the emulated ADXL345 read by its reader (the FIFO's cost)
 
     def __post_init__(self) -> None:
         if self.load not in ("none", "cpu", "alloc"):
@@ -93,6 +100,8 @@ class LoopCase:
             parts.append(f"fifo={self.fifo_priority}")
         if self.mcap:
             parts.append("mcap")
+        if self.accel:
+            parts.append("accel")
         return " ".join(parts)
 
 
@@ -224,9 +233,11 @@ class _EmulatorMeter:
         self._cb0 = self.clock.cpu_s_by_package.get("emulators", 0.0)
         self._wake0 = self.clock.wakeups
         self._wakes = 0
+        self.bus_by_thread_s: dict[str, float] = {}
         if self.bus is not None:
             self.bus.account_cpu = True
             self._bus0 = self.bus.cpu_s
+            self._by_thread0 = dict(self.bus.cpu_s_by_thread)
 
     def stop(self) -> float:
         cb = self.clock.cpu_s_by_package.get("emulators", 0.0) - self._cb0
@@ -236,6 +247,7 @@ class _EmulatorMeter:
         if self.bus is not None:
             bus = self.bus.cpu_s - self._bus0
             self.bus.account_cpu = False
+            self.bus_by_thread_s = {k: v - self._by_thread0.get(k, 0.0) for k, v in self.bus.cpu_s_by_thread.items()}
         return cb + bus
 
     def wakeups_per_s(self, wall_s: float) -> float:
@@ -248,6 +260,7 @@ def _config(case: LoopCase) -> BridgeConfig:
         scheduler=replace(cfg.scheduler, rate_hz=case.rate_hz, fifo_priority=case.fifo_priority),
         gyro=replace(cfg.gyro, null_calibration_s=0.5),
         sinks=replace(cfg.sinks, status_period_s=0.0),
+        accel=replace(cfg.accel, enabled=case.accel, lever_arm_m=[0.10, 0.0, 0.05]),
     )
 
 
@@ -292,6 +305,7 @@ def bench_loop(case: LoopCase) -> dict[str, Any]:
         threads0 = {name: _thread_cpu_s(tid) for name, tid in names.items()}
         runs0 = _thread_runs(names.get("clock-events"))
         ticks0 = station.scheduler.ticks
+        accel0 = station.accel_feed.received if station.accel_feed is not None else 0
         ru0 = resource.getrusage(resource.RUSAGE_SELF)
         wall0 = time.monotonic()
         stop.wait(case.seconds)  # the measured span (stop is only set below)
@@ -335,6 +349,12 @@ def bench_loop(case: LoopCase) -> dict[str, Any]:
             realtime=dict(station.scheduler.realtime_result),
             gc_collections=watch.collections, gc_max_pause_ms=watch.max_pause_s * 1e3,
         )
+        if case.accel:
+            reader_pct = threads_pct.get("reader-accel")
+            bus_pct = 100.0 * meter.bus_by_thread_s.get("reader-accel", 0.0) / wall_s
+            result.update(accel_reader_cpu_pct=reader_pct, accel_bus_cpu_pct=bus_pct,
+                          accel_fifo_cpu_pct=None if reader_pct is None else reader_pct - bus_pct,
+                          accel_samples_per_s=(station.accel_feed.received - accel0) / wall_s)
     finally:
         if watch in gc.callbacks:
             gc.callbacks.remove(watch)
@@ -391,6 +411,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--matrix", action="store_true",
                         help="also the load / switch-interval / gc / SCHED_FIFO cases at each rate")
     parser.add_argument("--mcap", action="store_true", help="also each rate with the MCAP sink (the ros extra)")
+    parser.add_argument("--accel", action="store_true",
+                        help="also each rate with the accelerometer read ([accel] enabled): the FIFO's cost")
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.ERROR)
     rates = tuple(float(r) for r in args.rates.split(","))
@@ -400,8 +422,15 @@ def main(argv: list[str] | None = None) -> int:
     cases = default_matrix(rates, args.seconds, full=args.matrix)
     if args.mcap:
         cases += [LoopCase(rate, args.seconds, mcap=True) for rate in rates]
+    if args.accel:
+        cases += [LoopCase(rate, args.seconds, accel=True) for rate in rates]
     for case in cases:
-        print(_fmt(bench_loop(case)), flush=True)
+        r = bench_loop(case)
+        print(_fmt(r), flush=True)
+        if case.accel and r.get("accel_fifo_cpu_pct") is not None:
+            print(f"{'':<28} accel reader {r['accel_reader_cpu_pct']:.3f} % = in the emulated bus "
+                  f"{r['accel_bus_cpu_pct']:.3f} % + reading the FIFO {r['accel_fifo_cpu_pct']:.3f} % "
+                  f"({r['accel_samples_per_s']:.0f} samples/s)", flush=True)
     return 0
 
 

@@ -30,7 +30,8 @@ Observers (``bus.add_observer(fn)``) are called with one :class:`BusMessage` per
 implied message, in order, including the one that failed (its ``errno`` set).
 Faults are injected with ``bus.fail_next(address, errno, count)``.
 ``bus.account_cpu = True`` (benchmarks) sums the thread CPU time spent inside
-:meth:`EmulatedSMBus.transfer` (bus and devices: all emulation) in ``cpu_s``.
+:meth:`EmulatedSMBus.transfer` (bus and devices: all emulation) in ``cpu_s``, and
+per calling thread's name in ``cpu_s_by_thread``.
 """
 
 from __future__ import annotations
@@ -143,6 +144,7 @@ class EmulatedSMBus:
         self.pec = 0
         self.account_cpu = False
         self.cpu_s = 0.0
+        self.cpu_s_by_thread: dict[str, float] = {}
         if bus is not None:
             self.open(bus)
 
@@ -231,8 +233,10 @@ class EmulatedSMBus:
                 return self._transfer(address, messages)
             finally:
                 dt = time.thread_time() - t0
+                name = threading.current_thread().name
                 with self._lock:
                     self.cpu_s += dt
+                    self.cpu_s_by_thread[name] = self.cpu_s_by_thread.get(name, 0.0) + dt
         return self._transfer(address, messages)
 
     def _transfer(self, address: int, messages: Iterable[tuple[bool, bytes | int]]) -> list[bytes]:

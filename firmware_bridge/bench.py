@@ -13,6 +13,9 @@ against a baseline run in the same process, or a throughput with its baseline)::
     loop-cpu       process CPU % of a core at 10 Hz     daemon / emulated devices split   < 5 %
                    (the emulators run in the process; the target is judged on the whole
                    process, and the daemon's own share is shown beside it)
+    loop-accel     the accelerometer reader's CPU %     the loop-cpu case of the same run  < 1 %
+                   at 10 Hz outside the emulated bus    (accel off): the process difference
+                   (reading the ADXL345's FIFO)
 
 The benchmark code lives in ``benchmarks/`` of a source checkout (loaded from
 there by path; an installed wheel has no benchmarks and says so in each row).
@@ -64,6 +67,7 @@ class Workload:
     loop_cpu_rate_hz: float = 10.0  # CPU use is judged at this rate
     loop_fifo: bool = True
     loop_mcap: bool = True  # also the CPU case with the MCAP sink (needs the ros extra)
+    loop_accel: bool = True  # also the CPU case with the accelerometer read ([accel] enabled)
     ros_repeats: int = 3
     skip: tuple[str, ...] = field(default_factory=tuple)  # row names not to run
 
@@ -136,10 +140,14 @@ def _row_loop(w: Workload, out: dict[str, Any]) -> None:
     mcap = w.loop_mcap and importlib.util.find_spec("mcap_ros2") is not None
     if mcap:
         cases.append(bench.LoopCase(w.loop_cpu_rate_hz, w.loop_seconds, mcap=True))
+    if w.loop_accel:
+        cases.append(bench.LoopCase(w.loop_cpu_rate_hz, w.loop_seconds, accel=True))
     results = [bench.bench_loop(c) for c in cases]
     out["loop_cases"] = results
     main = results[0]
-    cpu_row = next(r for r in results if r["rate_hz"] == w.loop_cpu_rate_hz and "mcap" not in r["case"])
+    cpu_row = next(r for r in results if r["rate_hz"] == w.loop_cpu_rate_hz and "mcap" not in r["case"]
+                   and "accel" not in r["case"])
+    accel_row = next((r for r in results if "accel" in r["case"]), None)
     mcap_row = next((r for r in results if "mcap" in r["case"]), None)
     fifo = next((r for r in results if "fifo" in r["case"]), None)
     out["loop"] = {"rate_hz": float(main["rate_hz"]), "lateness_p99_ms": float(main["lateness_p99_ms"]),
@@ -165,6 +173,20 @@ def _row_loop(w: Workload, out: dict[str, Any]) -> None:
                             "mcap_bytes": mcap_row.get("mcap_bytes"), "seconds": float(mcap_row["seconds"])}
     elif w.loop_mcap:
         out["errors"]["loop-mcap"] = "needs the ros extra (pip install 'firmware-bridge[ros]')"
+    if accel_row is not None:
+        out["loop_accel"] = {"rate_hz": float(accel_row["rate_hz"]),
+                             "fifo_cpu_pct": accel_row.get("accel_fifo_cpu_pct"),
+                             "reader_thread_cpu_pct": accel_row.get("accel_reader_cpu_pct"),
+                             "reader_bus_cpu_pct": accel_row.get("accel_bus_cpu_pct"),
+                             "samples_per_s": accel_row.get("accel_samples_per_s"),
+                             "cpu_pct": float(accel_row["cpu_pct"]), "baseline_cpu_pct": float(cpu_row["cpu_pct"]),
+                             "cost_cpu_pct": float(accel_row["cpu_pct"] - cpu_row["cpu_pct"]),
+                             "daemon_cost_cpu_pct": None if accel_row.get("daemon_cpu_pct") is None
+                             or cpu_row.get("daemon_cpu_pct") is None
+                             else float(accel_row["daemon_cpu_pct"] - cpu_row["daemon_cpu_pct"]),
+                             "tick_thread_cpu_pct": accel_row["tick_thread_cpu_pct"],
+                             "baseline_tick_thread_cpu_pct": cpu_row["tick_thread_cpu_pct"],
+                             "seconds": float(accel_row["seconds"])}
 
 
 def _row_mcap(w: Workload, out: dict[str, Any]) -> None:
@@ -292,6 +314,12 @@ def format_table(res: dict[str, Any]) -> str:
         row("loop-mcap", f"{lm['rate_hz']:g} Hz: {lm['cpu_pct']:.1f} % (+{lm['cost_cpu_pct']:.2f} %)",
             f"without MCAP {lm['baseline_cpu_pct']:.1f} %; sink thread {_num(lm.get('sink_thread_cpu_pct'), '.2f')} %; "
             f"p99 {lm['lateness_p99_ms']:.2f} vs {lm['baseline_lateness_p99_ms']:.2f} ms", "< 5 %", lm["cpu_pct"] < 5.0)
+    la = res.get("loop_accel")
+    if la and la.get("fifo_cpu_pct") is not None:
+        row("loop-accel", f"{la['rate_hz']:g} Hz: reading the FIFO {la['fifo_cpu_pct']:.2f} % of a core",
+            f"reader thread {_num(la.get('reader_thread_cpu_pct'), '.2f')} % (emulated bus "
+            f"{_num(la.get('reader_bus_cpu_pct'), '.2f')} %); process {la['cpu_pct']:.1f} % vs "
+            f"{la['baseline_cpu_pct']:.1f} % without", "< 1 %", la["fifo_cpu_pct"] < 1.0)
     for name, why in errors.items():
         if name not in {"ikf_step", "batched", "replay", "simulate", "loop", "mcap"}:
             lines.append(f"{name}: {why}")

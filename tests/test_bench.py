@@ -68,10 +68,12 @@ def test_replay_row_replays_the_capture_it_made_and_matches_the_live_run(tiny_re
 
 
 def test_loop_row_ran_the_asked_rates_with_every_tick(tiny_result):
-    cases = {c["rate_hz"]: c for c in tiny_result["loop_cases"] if "mcap" not in c["case"]}
+    cases = {c["rate_hz"]: c for c in tiny_result["loop_cases"] if "mcap" not in c["case"]
+             and "accel" not in c["case"]}
     assert set(cases) == {50.0, 10.0}
     (with_mcap,) = [c for c in tiny_result["loop_cases"] if "mcap" in c["case"]]
-    for rate, c in [*cases.items(), (10.0, with_mcap)]:
+    (with_accel,) = [c for c in tiny_result["loop_cases"] if "accel" in c["case"]]
+    for rate, c in [*cases.items(), (10.0, with_mcap), (10.0, with_accel)]:
         assert c["exit_code"] == 0
         # ticks over the measured span: the rate times the span, give or take the edges
         assert abs(c["ticks"] - rate * c["seconds"]) <= 2
@@ -81,6 +83,26 @@ def test_loop_row_ran_the_asked_rates_with_every_tick(tiny_result):
         assert 0.0 < c["cpu_pct"] < 100.0 * (os.cpu_count() or 1)
         assert c["load_cpu_pct"] == 0.0
     assert tiny_result["loop"]["cpu_rate_hz"] == 10.0
+
+
+def test_loop_accel_row_measures_the_accelerometer_reader_in_the_same_run(tiny_result):
+    la = tiny_result["loop_accel"]  # the 10 Hz CPU case again with [accel] enabled
+    assert la["rate_hz"] == 10.0
+    assert 80.0 < la["samples_per_s"] < 120.0  # the emulated ADXL345 at 100 Hz, every sample read
+    # the reader thread's own CPU (schedstat) splits into the emulated bus and the daemon's FIFO reading
+    assert la["reader_thread_cpu_pct"] > la["reader_bus_cpu_pct"] > 0.0
+    assert la["fifo_cpu_pct"] == pytest.approx(la["reader_thread_cpu_pct"] - la["reader_bus_cpu_pct"])
+    assert la["cost_cpu_pct"] == pytest.approx(la["cpu_pct"] - la["baseline_cpu_pct"])
+    assert la["baseline_cpu_pct"] == tiny_result["loop"]["cpu_pct"]
+
+
+def test_table_judges_the_fifo_cost_against_one_percent():
+    base = {"ikf_step": {}, "batched": {"n": 1000}, "loop": {"rate_hz": 50.0}, "errors": {}}
+    for fifo, verdict in ((0.4, "meets"), (1.2, "MISSES")):
+        res = {**base, "loop_accel": {"rate_hz": 10.0, "fifo_cpu_pct": fifo, "reader_thread_cpu_pct": fifo + 0.3,
+                                      "reader_bus_cpu_pct": 0.3, "cpu_pct": 4.0, "baseline_cpu_pct": 3.5}}
+        lines = {line.split()[0]: line for line in format_table(res).splitlines()[1:]}
+        assert f"reading the FIFO {fifo:.2f} %" in lines["loop-accel"] and lines["loop-accel"].endswith(verdict)
 
 
 def test_a_row_that_fails_is_reported_and_the_others_still_run(monkeypatch):
