@@ -123,7 +123,7 @@ class GyroConfig:
 
 @dataclass(frozen=True)
 class AccelConfig:
-    """ADXL345 accelerometer on I2C. Parsed and validated; device only so far (the station does not use it yet)."""
+    """ADXL345 accelerometer on I2C: the station reads it when enabled (no filter update uses it yet)."""
 
     enabled: bool = False
     transport: str = "emu:i2c"

@@ -47,6 +47,12 @@ outside the resolution) is ``bad_data``. When the FIFO stays empty for
 ``stale_after_s``, the configuration is read back; a part that lost it (a
 brown-out resets the registers to standby) is configured again (``reconfigured``).
 
+Readers and replay: :meth:`Adxl345.service` is what the station's reader calls
+(:meth:`start` until the part answers, counted in ``stats["start_failed"]`` with
+the bus errors' back-off, then :meth:`poll`); :meth:`Adxl345.read_once` makes
+exactly one bus read of that same conversation, for a replay that has one
+recorded read per record, so both give the same samples and counters.
+
 Body frame: x forward, y left, z up (the bridge's convention). ``mounting`` maps
 the sensor's axes to it: a string of three signed sensor axes, one per body axis
 (``"x,y,z"`` = aligned; ``"-y,x,z"`` = sensor turned 90 deg: body x = -sensor y),
