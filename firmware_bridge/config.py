@@ -389,6 +389,8 @@ def transport_urls(cfg: BridgeConfig) -> list[tuple[str, str, str]]:
         urls.append(("compass.transport", cfg.compass.transport, "i2c"))
     if cfg.gyro.enabled and cfg.gyro.source != "gyropac":  # the GYROpac comes over the robot's link
         urls.append(("gyro.transport", cfg.gyro.transport, "can" if cfg.gyro.source == "can-adc" else "i2c"))
+    if cfg.accel.enabled:
+        urls.append(("accel.transport", cfg.accel.transport, "i2c"))
     if cfg.sinks.can:
         urls.append(("sinks.can", cfg.sinks.can, "can"))
     return urls

@@ -201,3 +201,16 @@ def test_a_real_time_daemon_run_with_the_accelerometer_replays_identically(tmp_p
     result = replay_capture(cap, default_config(), on_record=replayed.append)
     assert not result.recomputed and result.identical_to_capture is True
     assert [json.loads(json.dumps(r)) for r in replayed] == live
+
+
+def test_config_check_checks_the_accelerometer_bus(tmp_path, capsys):
+    from firmware_bridge import cli
+
+    bad = tmp_path / "bad.toml"
+    bad.write_text('[accel]\nenabled = true\ntransport = "i2c:/dev/i2c-1?speed=fast"\n')
+    assert cli.main(["config", "check", str(bad)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "[accel.transport]" in err[0] and "speed" in err[0]
+    off = tmp_path / "off.toml"
+    off.write_text('[accel]\nenabled = false\ntransport = "i2c:/dev/i2c-1?speed=fast"\n')  # not opened: not checked
+    assert cli.main(["config", "check", str(off)]) == 0
