@@ -123,7 +123,7 @@ class GyroConfig:
 
 @dataclass(frozen=True)
 class AccelConfig:
-    """ADXL345 accelerometer on I2C. Parsed and validated; device only so far (the station does not use it yet)."""
+    """ADXL345 accelerometer on I2C: the station reads it when enabled (no filter update uses it yet)."""
 
     enabled: bool = False
     transport: str = "emu:i2c"
@@ -389,6 +389,8 @@ def transport_urls(cfg: BridgeConfig) -> list[tuple[str, str, str]]:
         urls.append(("compass.transport", cfg.compass.transport, "i2c"))
     if cfg.gyro.enabled and cfg.gyro.source != "gyropac":  # the GYROpac comes over the robot's link
         urls.append(("gyro.transport", cfg.gyro.transport, "can" if cfg.gyro.source == "can-adc" else "i2c"))
+    if cfg.accel.enabled:
+        urls.append(("accel.transport", cfg.accel.transport, "i2c"))
     if cfg.sinks.can:
         urls.append(("sinks.can", cfg.sinks.can, "can"))
     return urls
