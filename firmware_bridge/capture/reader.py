@@ -125,12 +125,13 @@ def read_capture(path: str | os.PathLike[str], *, follow_rotation: bool = True) 
 class RawRecords:
     """The raw packets of a capture and its rotated successors, in file order, fast (no decode objects).
 
-    Iterating gives ``(iface, t_ns, data, epb_flags, comment)`` per packet, as
-    :meth:`PcapngReader.iter_raw` does; ``file_no``, ``path`` and ``offset`` say where the
-    current packet is (interface ids are per file). ``progress(bytes_done, bytes_total)`` is
-    called every 4096 packets and at the end; ``realtime`` paces the packets at their recorded
-    spacing. The readers' warnings (truncation, unknown blocks) collect in ``warnings``;
-    a malformed file raises CaptureError where it stops being readable.
+    Iterating gives one ``(file_no, path, packets)`` per file; ``packets`` yields
+    ``(iface, t_ns, data, epb_flags, comment, offset)`` as :meth:`PcapngReader.iter_raw`
+    does (interface ids are per file), straight from the reader unless
+    ``progress(bytes_done, bytes_total)`` (called every 4096 packets and at the end) or
+    ``realtime`` (the packets paced at their recorded spacing) is asked for. The readers'
+    warnings (truncation, unknown blocks) collect in ``warnings`` once a file is done; a
+    malformed file raises CaptureError where it stops being readable.
     """
 
     def __init__(self, path: str | os.PathLike[str], *, progress: Any = None, realtime: bool = False) -> None:
@@ -138,31 +139,38 @@ class RawRecords:
         self.total_bytes = sum(p.stat().st_size for p in self.files)
         self.progress, self.realtime = progress, realtime
         self.warnings: list[str] = []
-        self.file_no, self.path, self.offset, self.count = 0, self.files[0], 0, 0
-        self.first_ns: int | None = None
-        self.last_ns: int | None = None
+        self._first_ns: int | None = None
+        self._wall0 = 0.0
 
-    def __iter__(self) -> Iterator[tuple[Any, int, bytes, int | None, str | None]]:
+    def __iter__(self) -> Iterator[tuple[int, Path, Iterator[tuple[Any, int, bytes, int | None, str | None, int]]]]:
         import time
 
-        progress, realtime, done_before, n = self.progress, self.realtime, 0, 0
-        wall0 = time.perf_counter()
+        self._wall0, done_before = time.perf_counter(), 0
         for file_no, path in enumerate(self.files):
-            self.file_no, self.path = file_no, path
             reader = PcapngReader(path)
+            packets = reader.iter_raw()
+            if self.progress is not None or self.realtime:
+                packets = self._paced(packets, done_before)
             try:
-                for iface, t, data, flags, comment, self.offset in reader.iter_raw():
-                    n += 1
-                    if progress is not None and not n & 4095:
-                        progress(done_before + self.offset, self.total_bytes)
-                    if self.first_ns is None:
-                        self.first_ns = t
-                    self.last_ns, self.count = t, n
-                    if realtime and (ahead := (t - self.first_ns) / 1e9 - (time.perf_counter() - wall0)) > 0:
-                        time.sleep(ahead)
-                    yield iface, t, data, flags, comment
+                yield file_no, path, packets
             finally:
                 self.warnings.extend(reader.warnings)
                 done_before += path.stat().st_size
-        if progress is not None:
-            progress(self.total_bytes, self.total_bytes)
+        if self.progress is not None:
+            self.progress(self.total_bytes, self.total_bytes)
+
+    def _paced(self, packets: Iterator[Any], done_before: int) -> Iterator[Any]:
+        import time
+
+        progress, realtime, n = self.progress, self.realtime, 0
+        for packet in packets:
+            n += 1
+            if progress is not None and not n & 4095:
+                progress(done_before + packet[5], self.total_bytes)
+            if realtime:
+                t = packet[1]
+                if self._first_ns is None:
+                    self._first_ns = t
+                if (ahead := (t - self._first_ns) / 1e9 - (time.perf_counter() - self._wall0)) > 0:
+                    time.sleep(ahead)
+            yield packet

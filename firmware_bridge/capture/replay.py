@@ -254,39 +254,49 @@ class CaptureReplay:
         """Each record, in file order, at its instant: into its replay transport, then the read it answers."""
         res, clock, st = self.result, self.clock, self.station
         records = RawRecords(self.path, progress=self.progress, realtime=self.realtime)
+        files = iter(records)
         handlers: dict[tuple[int, int], _Handler | None] = {}
         advance, now_ns = clock.advance_ns, clock.now_ns
-        last_iface: Any = None
         handler: _Handler | None = None
         offset_ns = self._offset_ns  # recorded instant + offset = the replay clock's (the hot loop's local)
+        first_ns = last_ns = None
+        n, path, at = 0, self.path, 0
         wall0 = time.perf_counter()
         try:
-            for iface, t, data, flags, comment in records:
-                if iface is not last_iface:  # consecutive records mostly share an interface
-                    last_iface, key = iface, (records.file_no, iface.index)  # interface ids are per file
-                    if (handler := handlers.get(key, _UNSEEN)) is _UNSEEN:
-                        handler = handlers[key] = self._handler_for(iface)
-                if handler is None:
-                    continue
-                if offset_ns is None:
-                    offset_ns = self._offset_ns = -t
-                t += offset_ns
-                if (dt := t - now_ns()) > 0:  # a record stamped before its predecessor counts as of then
-                    advance(dt)
-                try:
-                    handler(t, data, flags, comment)
-                except DecodeError as exc:
-                    self._bad("undecodable_records", f"{records.path} at offset {records.offset}: {iface.name}: {exc}")
-                except (BridgeError, ValueError, TypeError, KeyError, IndexError, OverflowError, RuntimeError) as exc:
-                    self._bad("bad_records", f"{records.path} at offset {records.offset}: record not replayed: {exc!r}")
+            for file_no, path, packets in files:
+                last_iface: Any = None
+                for iface, t, data, flags, comment, at in packets:
+                    n += 1
+                    last_ns = t
+                    if iface is not last_iface:  # consecutive records mostly share an interface
+                        last_iface, key = iface, (file_no, iface.index)  # interface ids are per file
+                        if (handler := handlers.get(key, _UNSEEN)) is _UNSEEN:
+                            handler = handlers[key] = self._handler_for(iface)
+                        if first_ns is None:
+                            first_ns = t
+                    if handler is None:
+                        continue
+                    if offset_ns is None:
+                        offset_ns = self._offset_ns = -t
+                    t += offset_ns
+                    if (dt := t - now_ns()) > 0:  # a record stamped before its predecessor counts as of then
+                        advance(dt)
+                    try:
+                        handler(t, data, flags, comment)
+                    except DecodeError as exc:
+                        self._bad("undecodable_records", f"{path} at offset {at}: {iface.name}: {exc}")
+                    except (BridgeError, ValueError, TypeError, KeyError, IndexError, OverflowError,
+                            RuntimeError) as exc:
+                        self._bad("bad_records", f"{path} at offset {at}: record not replayed: {exc!r}")
         except CaptureError as exc:
-            if res.ticks == 0 and records.count <= 1:
+            if res.ticks == 0 and n <= 1:
                 raise
             res.warnings.append(f"stopped early: {exc}")
+        files.close()  # a file that stopped early: its reader's warnings are collected now
         res.warnings.extend(records.warnings)
         res.wall_s = time.perf_counter() - wall0
-        if records.first_ns is not None and records.last_ns is not None:
-            res.duration_s = (records.last_ns - records.first_ns) / 1e9
+        if first_ns is not None and last_ns is not None:
+            res.duration_s = (last_ns - first_ns) / 1e9
         res.stats["i2c_mismatches"] += self.openers.i2c.mismatches
         res.stats["i2c_unused_reads"] += self.openers.i2c.unused
         if res.dpsi_diffs_rad:

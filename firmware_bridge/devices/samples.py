@@ -11,9 +11,12 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from firmware_bridge.fast_init import fast_init
+
 __all__ = ["EncoderSample", "RobotStatus", "GyroSample", "CompassSample", "AccelSample", "LinkEvent"]
 
 
+@fast_init  # built per sample on the hot paths
 @dataclass(frozen=True, slots=True)
 class EncoderSample:
     """Cumulative wheel travel, from ENCODER packets or from the SIPs' own pose.
@@ -41,6 +44,7 @@ class EncoderSample:
     source: str = "encoder"
 
 
+@fast_init  # built per sample on the hot paths
 @dataclass(frozen=True, slots=True)
 class RobotStatus:
     """One standard motor SIP in SI units (pose is the controller's own dead reckoning)."""
@@ -62,6 +66,7 @@ class RobotStatus:
     counter: int
 
 
+@fast_init  # built per sample on the hot paths
 @dataclass(frozen=True, slots=True)
 class GyroSample:
     """One rate-gyro sample.
@@ -81,24 +86,7 @@ class GyroSample:
     temperature_c: float | None = None
 
 
-def _gyro_sample_init(self: GyroSample, t_s: float, rate_rad_s: float, counts: int, counter: int, source: str,
-                      saturated: bool = False, temperature_c: float | None = None) -> None:
-    """GyroSample's constructor through its slot descriptors: the dataclass's frozen ``__init__``
-    goes through ``object.__setattr__`` per field (0.8 us); this is built once per gyro sample
-    (100 Hz live, every recorded read in a replay). Still frozen: assignment raises."""
-    _T(self, t_s)
-    _RATE(self, rate_rad_s)
-    _COUNTS(self, counts)
-    _COUNTER(self, counter)
-    _SOURCE(self, source)
-    _SAT(self, saturated)
-    _TEMP(self, temperature_c)
-
-
-_T, _RATE, _COUNTS, _COUNTER, _SOURCE, _SAT, _TEMP = (GyroSample.__dict__[name].__set__ for name in GyroSample.__slots__)
-GyroSample.__init__ = _gyro_sample_init  # type: ignore[method-assign]
-
-
+@fast_init  # built per sample on the hot paths
 @dataclass(frozen=True, slots=True)
 class CompassSample:
     """One CMPS03 reading: bearing clockwise from magnetic north, and robot heading."""
@@ -109,6 +97,7 @@ class CompassSample:
     counter: int
 
 
+@fast_init  # built per sample on the hot paths
 @dataclass(frozen=True, slots=True)
 class AccelSample:
     """One ADXL345 sample: specific force in the BODY frame (x forward, y left, z up), m/s^2.

@@ -53,6 +53,7 @@ from typing import Any
 import numpy as np
 
 from firmware_bridge.angles import wrap_pi
+from firmware_bridge.fast_init import fast_init
 
 from . import compiled, model, unobserved
 from .calibration import Calibration
@@ -117,6 +118,7 @@ def initial_covariance(noise: NoiseConfig, calibration: Calibration | None) -> n
     return p
 
 
+@fast_init  # built once per tick (and mode)
 @dataclass(frozen=True, slots=True)
 class StepResult:
     t_s: float

@@ -38,6 +38,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from firmware_bridge.devices.samples import CompassSample, EncoderSample, GyroSample
+from firmware_bridge.fast_init import fast_init
 
 __all__ = ["OdometryIncrement", "EncoderFeed", "GyroFeed", "CompassFeed", "CRS03_GROUP_DELAY_S",
            "DEFAULT_GYRO_DELAY_S"]
@@ -50,6 +51,7 @@ ADS1115_250SPS_MEAN_AGE_S = 0.5 / 250.0
 DEFAULT_GYRO_DELAY_S = CRS03_GROUP_DELAY_S + ADS1115_250SPS_MEAN_AGE_S
 
 
+@fast_init  # built once per tick (and mode)
 @dataclass(frozen=True, slots=True)
 class OdometryIncrement:
     t0_s: float

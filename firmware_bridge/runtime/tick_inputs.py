@@ -37,12 +37,14 @@ from typing import Any
 
 from firmware_bridge.devices.samples import CompassSample
 from firmware_bridge.errors import DecodeError
+from firmware_bridge.fast_init import fast_init
 from firmware_bridge.runtime.accel_feed import AccelIncrement
 from firmware_bridge.runtime.feeds import OdometryIncrement
 
 __all__ = ["TickInputs", "inputs_to_event", "inputs_from_event", "records_digest"]
 
 
+@fast_init  # built once per tick (and mode)
 @dataclass(frozen=True, slots=True)
 class TickInputs:
     """Everything the filters of one tick are given, and nothing else."""
