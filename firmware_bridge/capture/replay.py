@@ -37,6 +37,7 @@ from firmware_bridge.runtime.scheduler import Tick
 from firmware_bridge.runtime.startup import StartupCalibration
 from firmware_bridge.runtime.tick_inputs import TickInputs, inputs_from_event, inputs_to_event, records_digest
 from firmware_bridge.transport.base import ByteStream
+from firmware_bridge.transport.can_bus import to_recorded_message
 
 __all__ = ["ReplayResult", "ReplayStream", "ReplayI2cBus", "ReplayCanBus", "ReplayOpeners", "CaptureReplay",
            "replay_capture"]
@@ -142,13 +143,8 @@ class ReplayCanBus:
     def recv(self, timeout: float | None = None) -> Any:
         if not self._frames:
             return None
-        import can
-
-        t_ns, f = self._frames.popleft()
-        return can.Message(timestamp=t_ns / 1e9, arbitration_id=f.arbitration_id, data=f.data,
-                           is_extended_id=f.is_extended, is_remote_frame=f.is_remote, is_error_frame=f.is_error,
-                           is_fd=f.is_fd, dlc=f.dlc if f.is_remote and f.dlc is not None else len(f.data),
-                           check=False)
+        t_ns, frame = self._frames.popleft()
+        return to_recorded_message(t_ns / 1e9, frame)
 
     def send(self, msg: Any, timeout: float | None = None) -> None:
         """Frames went to the bus live; in a replay there is nothing to send to."""
@@ -241,14 +237,9 @@ class CaptureReplay:
             st.stop()
 
     def _check_gyro(self, inputs: TickInputs) -> None:
-        """Real-time capture: the gyro integral recomputed from the bytes against the one fused."""
         inc = inputs.increment
         if inc is not None and inc.t1_s > inc.t0_s:
-            mine, rec = self.station.bridge.gyro_increment(inc.t0_s, inc.t1_s), inputs.dpsi_rad
-            if (mine is None) != (rec is None):
-                self.result.stats["dpsi_disagreements"] += 1
-            elif mine is not None and rec is not None:
-                self.result.dpsi_diffs_rad.append(abs(mine - rec))
+            self.result.compare_gyro(self.station.bridge.gyro_increment(inc.t0_s, inc.t1_s), inputs.dpsi_rad)
 
     def run(self) -> ReplayResult:
         """Each record, in file order, at its instant: into its replay transport, then the read it answers."""
@@ -284,10 +275,10 @@ class CaptureReplay:
                     try:
                         handler(t, data, flags, comment)
                     except DecodeError as exc:
-                        self._bad("undecodable_records", f"{path} at offset {at}: {iface.name}: {exc}")
+                        res.bad("undecodable_records", f"{path} at offset {at}: {iface.name}: {exc}")
                     except (BridgeError, ValueError, TypeError, KeyError, IndexError, OverflowError,
                             RuntimeError) as exc:
-                        self._bad("bad_records", f"{path} at offset {at}: record not replayed: {exc!r}")
+                        res.bad("bad_records", f"{path} at offset {at}: record not replayed: {exc!r}")
         except CaptureError as exc:
             if res.ticks == 0 and n <= 1:
                 raise
@@ -297,19 +288,11 @@ class CaptureReplay:
         res.wall_s = time.perf_counter() - wall0
         if first_ns is not None and last_ns is not None:
             res.duration_s = (last_ns - first_ns) / 1e9
-        res.stats["i2c_mismatches"] += self.openers.i2c.mismatches
-        res.stats["i2c_unused_reads"] += self.openers.i2c.unused
-        if res.dpsi_diffs_rad:
-            res.stats["dpsi_max_diff_nrad"] += round(max(res.dpsi_diffs_rad) * 1e9)
-        res.stats.update({f"p2os_{k}": v for k, v in st.robot.decoder.stats.items() if k != "frames" and v})
+        res.finish(i2c_mismatches=self.openers.i2c.mismatches, i2c_unused_reads=self.openers.i2c.unused,
+                   p2os=st.robot.decoder.stats)
         if res.ticks == 0:
             res.warnings.append(f"{self.path}: no recorded ticks (the run ended or was killed before they started)")
         return res
-
-    def _bad(self, counter: str, message: str) -> None:
-        self.result.stats[counter] += 1
-        if self.result.stats[counter] <= 5:
-            self.result.warnings.append(message)
 
     def _handler_for(self, iface: Any) -> _Handler | None:
         kind, name, st = iface.linktype, iface.name, self.station
@@ -340,7 +323,7 @@ class CaptureReplay:
                 try:  # not JSON, an undecodable record
                     self._on_event(ev) if isinstance(ev, dict) else None
                 except DecodeError as exc:  # JSON, but not a usable event
-                    self._bad("bad_records", f"{self.path}: {ev.get('kind')!r} event not replayed: {exc}")
+                    self.result.bad("bad_records", f"{self.path}: {ev.get('kind')!r} event not replayed: {exc}")
             return on_event
         if kind != lt.LINKTYPE_RTAC_SERIAL:  # other serial interfaces (a pass-through's) are not the robot's
             self.result.warnings.append(f"{self.path}: interface {name!r} has link type {kind}, which is not replayed")

@@ -36,3 +36,24 @@ class ReplayResult:
     @property
     def x_realtime(self) -> float:
         return self.duration_s / self.wall_s if self.wall_s > 0 else math.inf
+
+    def bad(self, counter: str, message: str) -> None:
+        """A record not replayed: counted under ``counter``; the first five of each kind are warnings."""
+        self.stats[counter] += 1
+        if self.stats[counter] <= 5:
+            self.warnings.append(message)
+
+    def compare_gyro(self, recomputed_rad: float | None, recorded_rad: float | None) -> None:
+        """Real-time capture: a tick's gyro integral recomputed from the bytes against the one fused."""
+        if (recomputed_rad is None) != (recorded_rad is None):
+            self.stats["dpsi_disagreements"] += 1
+        elif recomputed_rad is not None and recorded_rad is not None:
+            self.dpsi_diffs_rad.append(abs(recomputed_rad - recorded_rad))
+
+    def finish(self, *, i2c_mismatches: int, i2c_unused_reads: int, p2os: Any) -> None:
+        """The counts of the replay's transports and of the robot's P2OS decoder (non-zero only)."""
+        self.stats["i2c_mismatches"] += i2c_mismatches
+        self.stats["i2c_unused_reads"] += i2c_unused_reads
+        if self.dpsi_diffs_rad:
+            self.stats["dpsi_max_diff_nrad"] += round(max(self.dpsi_diffs_rad) * 1e9)
+        self.stats.update({f"p2os_{k}": v for k, v in p2os.items() if k != "frames" and v})

@@ -112,3 +112,14 @@ def to_message(frame: CanFrame) -> Any:
     import can
 
     return can.Message(arbitration_id=frame.arbitration_id, data=frame.data, is_extended_id=frame.is_extended_id)
+
+
+def to_recorded_message(t_s: float, frame: Any) -> Any:
+    """The python-can ``Message`` a bus received, from a recorded frame (``capture.linktypes.CanFrame``:
+    its flags, FD, RTR with its requested length), stamped ``t_s``."""
+    import can
+
+    return can.Message(timestamp=t_s, arbitration_id=frame.arbitration_id, data=frame.data,
+                       is_extended_id=frame.is_extended, is_remote_frame=frame.is_remote, is_error_frame=frame.is_error,
+                       is_fd=frame.is_fd, dlc=frame.dlc if frame.is_remote and frame.dlc is not None else len(frame.data),
+                       check=False)
