@@ -130,3 +130,32 @@ def test_null_calibration_rejects_motion_turning_too_few_and_clipped():
     clipped = model.calibrate_null([32767] * 50)
     assert not clipped.accepted
     assert model.null_v == 2.5  # nothing was applied
+
+
+def _low_passed_counts(null_v, std_deg_s, n, rho, rng, spec=ADS1115_6V144):
+    """Samples of a first-order low-passed white noise (AR(1), lag-1 correlation ``rho``)."""
+    x = np.empty(n)
+    x[0] = rng.standard_normal()
+    innovation = math.sqrt(1.0 - rho * rho)
+    for i in range(1, n):
+        x[i] = rho * x[i - 1] + innovation * rng.standard_normal()
+    return [spec.volts_to_counts(null_v + 0.020 * std_deg_s * v) for v in x]
+
+
+@pytest.mark.parametrize("rho", [0.0, 0.53, 0.8])
+def test_null_standard_error_covers_the_error_of_correlated_samples(rho):
+    """The CRS03's 10 Hz low-pass makes 100 Hz samples correlated (rho ~ 0.53): the mean's error
+    is then larger than std/sqrt(N), and the stated standard error must say so (normalized RMS ~ 1)."""
+    rng = np.random.default_rng(17)
+    model = Crs03Model(ADS1115_6V144)
+    z, naive = [], []
+    for _ in range(300):
+        result = model.calibrate_null(_low_passed_counts(2.5, 0.2, 200, rho, rng), apply=False)
+        assert result.accepted, result.reason
+        err = result.offset_deg_s  # the true null is the datasheet's 2.5 V
+        z.append(err / result.stderr_deg_s)
+        naive.append(err / (result.std_deg_s / math.sqrt(result.n_samples)))
+    nrms = math.sqrt(float(np.mean(np.square(z))))
+    assert 0.85 < nrms < 1.15, nrms
+    if rho > 0.5:  # std/sqrt(N) would have claimed a much smaller error than there was
+        assert math.sqrt(float(np.mean(np.square(naive)))) > 1.6

@@ -137,6 +137,8 @@ class NullCalibration:
     offset_deg_s: float  # measured null minus the configured one, in rate units
     n_samples: int
     reason: str = ""
+    #: standard error of the mean (deg/s), from the effective number of independent samples (see calibrate_null)
+    stderr_deg_s: float = math.nan
 
 
 class Crs03Model:
@@ -274,6 +276,16 @@ class Crs03Model:
                        max_offset_deg_s: float = 10.0, apply: bool = True) -> NullCalibration:
         """Estimate the null from samples taken at standstill (mean over N).
 
+        Its standard error is not ``std / sqrt(N)``: the gyro's output low-pass (10 Hz on
+        a CRS03) makes neighbouring samples at 100 Hz correlated (lag-1 correlation about
+        0.5), so N samples carry the information of fewer. With the lag-1 autocorrelation
+        ``rho`` measured from the samples (an AR(1) model, which a first-order low-pass is),
+        ``N_eff = N (1 - rho) / (1 + rho)`` and ``stderr = std / sqrt(N_eff)``. Measured on
+        the emulated rig (60 seeds, 2 s at standstill): the null's true error was 4.5e-4 rad/s
+        RMS while ``std / sqrt(N)`` claimed 2.3e-4 (the filter's gyro-bias prior was
+        overconfident by 2x in sigma, and on routes that turn all the time, where update A
+        cannot separate the bias from the scale errors, the heading NEES showed it).
+
         Rejected (and not applied) when there are fewer than ``min_samples``, when
         the spread exceeds ``max_std_deg_s`` (the robot is moving or vibrating),
         when the mean is further than ``max_offset_deg_s`` from the datasheet null
@@ -300,9 +312,24 @@ class Crs03Model:
         accepted = not reason
         if accepted and apply:
             self.null_v = mean_v
-        return NullCalibration(accepted, mean_v, std_deg_s, offset_deg_s, n, reason)
+        return NullCalibration(accepted, mean_v, std_deg_s, offset_deg_s, n, reason,
+                               std_deg_s / math.sqrt(_effective_samples(volts, mean_v)))
 
     def __repr__(self) -> str:
         return (f"Crs03Model({self.adc.name or self.adc!r}, null_v={self.null_v:.4f}, "
                 f"scale_v_per_deg_s={self.scale_v_per_deg_s}, range_deg_s={self.range_deg_s}, sign={self.sign:+d}"
                 f"{', rail_check=True' if self.rail_check else ''})")
+
+
+def _effective_samples(values: list[float], mean: float) -> float:
+    """``N (1 - rho) / (1 + rho)`` with ``rho`` the lag-1 autocorrelation (bias-corrected, clipped to
+    [0, 0.95]); at least 1."""
+    n = len(values)
+    dev = [v - mean for v in values]
+    var = sum(d * d for d in dev)
+    if n < 2 or var <= 0.0:
+        return float(max(n, 1))
+    rho = sum(dev[i] * dev[i + 1] for i in range(n - 1)) / var
+    rho += (1.0 + 3.0 * rho) / n  # the estimate's small-sample bias (Marriott and Pope, 1954)
+    rho = min(max(rho, 0.0), 0.95)
+    return max(1.0, n * (1.0 - rho) / (1.0 + rho))

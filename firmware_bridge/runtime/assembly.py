@@ -254,7 +254,7 @@ class Station:
                          result.null_v, result.n_samples, result.std_deg_s)
                 # what is left of the bias is the mean's standard error, with a floor for the null's
                 # slow wander (temperature) that a few seconds cannot see
-                stderr_rad_s = math.radians(result.std_deg_s) / math.sqrt(max(result.n_samples, 1))
+                stderr_rad_s = math.radians(result.stderr_deg_s)  # correlated samples (Crs03Model.calibrate_null)
                 prior = (0.0, stderr_rad_s ** 2 + NULL_WANDER_RAD_S ** 2)
                 null_v = result.null_v
             else:
