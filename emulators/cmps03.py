@@ -14,9 +14,20 @@ Behaviour (devices.md 1.2-1.4):
 * The bearing is sampled at ``update_period_s`` on the clock (not on every read);
   without a clock it is sampled at the start of each transaction.
 * Error model, off unless configured: ``measured = true + offset_deg +
-  deviation_amp_deg * sin(true + deviation_phase_deg) + N(0, noise_deg) +
-  disturbance``. A full four-point calibration (255 to register 15 at headings
-  near N, E, S and W, in any order) removes the deviation term.
+  deviation_amp_deg * sin(true + deviation_phase_deg) + deviation2_amp_deg *
+  sin(2 true + deviation2_phase_deg) + N(0, noise_deg) + disturbance``.
+* Four-point calibration (255 to register 15 at headings near N, E, S and W, in
+  any order; the documented procedure wants each point *exactly* on its cardinal,
+  checked with a needle compass): the module takes each point to be its
+  cardinal ``c_k`` and learns the one-cycle (hard-iron) correction from the four
+  errors ``e_k = (true_k - c_k) + deviation(true_k)`` (offset excluded)::
+
+        B' = (e_E - e_W) / 2,   C' = (e_N - e_S) / 2     correction B' sin b + C' cos b
+
+  so exact points remove the one-cycle term, a point off its cardinal by delta
+  leaves about delta/2 of one-cycle deviation, and the two-cycle (soft-iron) term
+  and the offset stay (they do not enter B', C'). This is the emulator's model
+  of the module's procedure, not its firmware.
 * Disturbance zones: callables ``f(position) -> deg`` or :class:`DisturbanceZone`
   (steel near a point) evaluated at ``position()`` (x, y in metres).
 * Fault switches: ``stuck`` (registers frozen at the last sample), ``dead``
@@ -66,6 +77,7 @@ class Cmps03Emulator(I2cDevice):
     def __init__(self, bearing_deg: float | Callable[[], float] = 0.0, *, clock: Any = None,
                  revision: int = 8, update_period_s: float = 0.1, noise_deg: float = 0.0,
                  deviation_amp_deg: float = 0.0, deviation_phase_deg: float = 0.0, offset_deg: float = 0.0,
+                 deviation2_amp_deg: float = 0.0, deviation2_phase_deg: float = 0.0,
                  disturbance_zones: Sequence[Callable[[Position | None], float]] = (), seed: int = 0,
                  position: Callable[[], Position] | None = None) -> None:
         super().__init__()
@@ -79,8 +91,10 @@ class Cmps03Emulator(I2cDevice):
         self.update_period_s = update_period_s
         self.noise_deg = noise_deg
         self.deviation_amp_deg = deviation_amp_deg
-        self._factory_deviation_amp_deg = deviation_amp_deg
         self.deviation_phase_deg = deviation_phase_deg
+        self._factory_deviation = (deviation_amp_deg, deviation_phase_deg)
+        self.deviation2_amp_deg = deviation2_amp_deg
+        self.deviation2_phase_deg = deviation2_phase_deg
         self.offset_deg = offset_deg
         self.disturbance_zones = tuple(disturbance_zones)
         self.position = position
@@ -114,6 +128,8 @@ class Cmps03Emulator(I2cDevice):
         value = true + self.offset_deg
         if self.deviation_amp_deg:
             value += self.deviation_amp_deg * math.sin(math.radians(true + self.deviation_phase_deg))
+        if self.deviation2_amp_deg:
+            value += self.deviation2_amp_deg * math.sin(math.radians(2.0 * true + self.deviation2_phase_deg))
         if self.noise_deg:
             value += self._rng.gauss(0.0, self.noise_deg)
         if self.disturbance_zones:
@@ -205,22 +221,40 @@ class Cmps03Emulator(I2cDevice):
         elif unlocked is not None and reg.is_rev14(self.revision):
             self._rev14_command(unlocked, value)
 
+    def deviation_deg(self, true_bearing_deg: float) -> float:
+        """The heading-dependent part of the error at a true bearing (no offset, no noise)."""
+        out = 0.0
+        if self.deviation_amp_deg:
+            out += self.deviation_amp_deg * math.sin(math.radians(true_bearing_deg + self.deviation_phase_deg))
+        if self.deviation2_amp_deg:
+            out += self.deviation2_amp_deg * math.sin(math.radians(2.0 * true_bearing_deg + self.deviation2_phase_deg))
+        return out
+
     def _calibration_point(self) -> None:
         self.calibration_points_deg.append(self.true_bearing_deg)
         if len(self.calibration_points_deg) < 4:
             return
         points, self.calibration_points_deg = self.calibration_points_deg, []
-        sectors = {int(((p + 45.0) % 360.0) // 90.0) for p in points}
-        if sectors == {0, 1, 2, 3}:
-            self.deviation_amp_deg = 0.0
-            self.calibrated = True
+        by_sector = {int(((p + 45.0) % 360.0) // 90.0): p for p in points}
+        if set(by_sector) != {0, 1, 2, 3}:
+            return
+        # each point taken as its cardinal: the one-cycle fit of the four errors (module docstring)
+        err = {k: math.remainder(p - 90.0 * k, 360.0) + self.deviation_deg(p) for k, p in by_sector.items()}
+        b_fit = 0.5 * (err[1] - err[3])
+        c_fit = 0.5 * (err[0] - err[2])
+        phase = math.radians(self.deviation_phase_deg)
+        b = self.deviation_amp_deg * math.cos(phase) - b_fit  # amp sin(x + phase) = B sin x + C cos x
+        c = self.deviation_amp_deg * math.sin(phase) - c_fit
+        self.deviation_amp_deg = math.hypot(b, c)
+        self.deviation_phase_deg = math.degrees(math.atan2(c, b)) if self.deviation_amp_deg else 0.0
+        self.calibrated = True
 
     def _rev14_command(self, unlocked: tuple[int, ...], value: int) -> None:
         if unlocked == reg.UNLOCK_COMMAND:
             if value in reg.SCAN_PERIOD_S_BY_CMD:
                 self.set_update_period(reg.SCAN_PERIOD_S_BY_CMD[value])
             elif value == reg.CMD_RESTORE_FACTORY:
-                self.deviation_amp_deg = self._factory_deviation_amp_deg
+                self.deviation_amp_deg, self.deviation_phase_deg = self._factory_deviation
                 self.calibrated = False
         elif unlocked == reg.UNLOCK_ADDRESS and value in reg.ADDRESS_CHOICES_8BIT:
             self._move_to(value >> 1)

@@ -147,8 +147,14 @@ class EmulatedRig:
                                   bias_drift_rad_s_per_s=o.gyro_bias_drift_rad_s_per_s,
                                   seed=o.seed * 7919 + 1, internal_rate_hz=o.gyro_internal_rate_hz,
                                   lazy=lazy, rate_at=self._gyro_input.at)
-        self.compass = Cmps03Emulator(self.world.compass_bearing_deg, clock=clock, noise_deg=o.compass_noise_deg,
-                                      seed=o.seed * 7919 + 2)
+        # the world's compass errors live in the module (so its four-point calibration can act on them)
+        s = self.world.params.systematic
+        self.compass = Cmps03Emulator(self.world.true_bearing_deg, clock=clock, noise_deg=o.compass_noise_deg,
+                                      seed=o.seed * 7919 + 2, offset_deg=s.compass_offset_deg,
+                                      deviation_amp_deg=s.compass_deviation_amp_deg,
+                                      deviation_phase_deg=s.compass_deviation_phase_deg,
+                                      deviation2_amp_deg=s.compass_deviation2_amp_deg,
+                                      deviation2_phase_deg=s.compass_deviation2_phase_deg)
         self.adc = Ads1115Emulator({0: self.gyro.voltage}, clock=clock, vdd_v=5.0)
         self.i2c = EmulatedSMBus(bus=1)
         self.i2c.attach(0x60, self.compass)
@@ -204,11 +210,29 @@ class EmulatedRig:
         self.world.sync()
         return self.world.x_m, self.world.y_m, self.world.theta_rad
 
-    def true_calibration(self) -> dict[str, float]:
-        """The systematic errors in the filter's parameterisation (ikf-model.md)."""
+    def true_calibration(self, compass_offset_deg: float | None = None) -> dict[str, float]:
+        """The systematic errors in the filter's parameterisation (ikf-model.md), and the compass
+        module's deviation now as ogcd's block (estimation/deviation.py): ``dev_b_rad`` .. ``dev_e_rad``
+        in the compass's frame and, given the driver's offset (captured at the start heading),
+        ``dev_a_rad``, that offset's error against the module's noise-free reading at the start."""
+        import math
+
+        from firmware_bridge.estimation.deviation import STATES, from_emulator
+
         s = self.world.params.systematic
-        return {"eps_r": s.eps_right, "eps_l": s.eps_left, "b_m": s.wheelbase_error_m,
-                "eps_g": s.gyro_scale_error, "bias_g_rad_s": s.gyro_bias_rad_s}
+        c = self.compass
+        out = {"eps_r": s.eps_right, "eps_l": s.eps_left, "b_m": s.wheelbase_error_m,
+               "eps_g": s.gyro_scale_error, "bias_g_rad_s": s.gyro_bias_rad_s}
+        coefs = from_emulator(c.deviation_amp_deg, c.deviation_phase_deg, c.deviation2_amp_deg,
+                              c.deviation2_phase_deg, offset_deg=c.offset_deg)
+        a = math.nan
+        if compass_offset_deg is not None:
+            start = self.world.truth.as_array()[0, 3] if len(self.world.truth) else self.world.theta_rad
+            bearing = (self.world.params.bearing_at_theta0_deg - math.degrees(start)) % 360.0
+            reading = bearing + c.offset_deg + c.deviation_deg(bearing)
+            a = math.radians(math.remainder(compass_offset_deg - reading, 360.0))
+        out.update(zip(STATES, (a, *coefs)))
+        return out
 
     def truth_now(self) -> Any:
         """The true state now (``emulators.world.TruthSample``): /ground_truth of the ROS outputs."""

@@ -95,6 +95,9 @@ class SystematicErrors:
     compass_offset_deg: float = 0.0
     compass_deviation_amp_deg: float = 0.0
     compass_deviation_phase_deg: float = 0.0
+    # two-cycle (soft-iron) deviation: not drawn from Table 1 (0 unless set), see the module docstring
+    compass_deviation2_amp_deg: float = 0.0
+    compass_deviation2_phase_deg: float = 0.0
 
     @classmethod
     def none(cls) -> SystematicErrors:
@@ -103,14 +106,18 @@ class SystematicErrors:
 
     @classmethod
     def draw(cls, rng: np.random.Generator) -> SystematicErrors:
-        """Draw every error uniformly inside :data:`TABLE1_RANGES` (in field order)."""
+        """Draw every error uniformly inside :data:`TABLE1_RANGES` (in its order; the two-cycle deviation is 0)."""
         values = {name: float(rng.uniform(low, high)) for name, (low, high) in TABLE1_RANGES.items()}
         return cls(**values)
 
     def compass_error_deg(self, true_bearing_deg: float) -> float:
-        """Offset plus one-cycle deviation, in degrees, to add to the true bearing."""
-        return self.compass_offset_deg + self.compass_deviation_amp_deg * math.sin(
+        """Offset plus one-cycle (and two-cycle) deviation, in degrees, to add to the true bearing."""
+        out = self.compass_offset_deg + self.compass_deviation_amp_deg * math.sin(
             math.radians(true_bearing_deg + self.compass_deviation_phase_deg))
+        if self.compass_deviation2_amp_deg:
+            out += self.compass_deviation2_amp_deg * math.sin(
+                math.radians(2.0 * true_bearing_deg + self.compass_deviation2_phase_deg))
+        return out
 
     def gyro_error_params(self) -> GyroErrorParams:
         return GyroErrorParams(1.0 + self.gyro_scale_error, self.gyro_bias_rad_s)

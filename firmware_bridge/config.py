@@ -33,7 +33,7 @@ __all__ = [
     "load_config", "parse_config", "example_config_text", "default_config", "check_transports", "override_section",
 ]
 
-FUSION_MODES = ("odometry", "gyro", "og", "ogc")
+FUSION_MODES = ("odometry", "gyro", "og", "ogc", "ogcd")
 GYRO_SOURCES = ("i2c-adc", "can-adc", "gyropac")
 #: how far a gate's stated probability may be from chi-square(1)'s survival at its threshold (relative)
 GATE_PROBABILITY_RTOL = 0.05
@@ -72,6 +72,16 @@ def _lever_arm(v: list[float]) -> str | None:
     if not all(math.isfinite(x) and abs(x) <= 2.0 for x in v):
         return "must hold finite numbers of at most 2 m"
     return None
+
+
+def _four_deg(v: list[float]) -> str | None:
+    if len(v) != 4 or not all(math.isfinite(x) and abs(x) <= 30.0 for x in v):
+        return "must be four finite numbers of degrees (B, C, D, E), each within 30 deg"
+    return None
+
+
+def _four_std_deg(v: list[float]) -> str | None:
+    return _four_deg(v) or (None if min(v) > 0 else "sigmas must be > 0")
 
 
 def _opt(check):
@@ -147,8 +157,20 @@ class FilterSection:
     gate_b_probability: float = field(default=0.0027, metadata=_opt(_range(0, 1)))
     compass_fail_after_s: float = field(default=10.0, metadata=_opt(_range(0, open_lo=True)))
     compass_recover_consistent_n: int = field(default=5, metadata=_opt(_range(1, 1000)))
+    # ogcd: prior of the compass deviation coefficients B, C, D, E and their sigmas, degrees
+    # (estimation/deviation.py); a calibration file with learnt coefficients overrides them
+    compass_deviation_deg: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0, 0.0],
+                                               metadata=_opt(_four_deg))
+    compass_deviation_std_deg: list[float] = field(default_factory=lambda: [1.5, 1.5, 1.0, 1.0],
+                                                   metadata=_opt(_four_std_deg))
+    # ogcd: sigma of the compass offset's error (a captured offset: the mean of the standstill readings)
+    compass_offset_error_std_deg: float = field(default=0.3, metadata=_opt(_range(0, 30, open_lo=True)))
     # Overrides of estimation.noise.NoiseConfig fields, by name (checked against that dataclass).
     noise: dict[str, float] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        for name in ("compass_deviation_deg", "compass_deviation_std_deg"):
+            object.__setattr__(self, name, [float(v) for v in getattr(self, name)])
 
 
 @dataclass(frozen=True)

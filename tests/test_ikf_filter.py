@@ -177,7 +177,7 @@ def test_calibration_round_trip_and_next_start_begins_calibrated(tmp_path):
     path = tmp_path / "cal.json"
     cal.save(path)
     on_disk = json.loads(path.read_text())
-    assert on_disk["schema_version"] == 1 and on_disk["bias_g_rad_s"] == cal.bias_g_rad_s
+    assert on_disk["schema_version"] == 2 and on_disk["bias_g_rad_s"] == cal.bias_g_rad_s
     loaded = Calibration.load(path)
     assert loaded == cal
     g = IndirectKalmanFilter(FilterConfig(mode="ogc"), calibration=loaded)
@@ -192,7 +192,7 @@ def test_calibration_round_trip_and_next_start_begins_calibrated(tmp_path):
 
 @pytest.mark.parametrize("content, key", [
     ("{not json", None),
-    ('{"schema": "firmware-bridge/calibration", "schema_version": 2}', "schema_version"),
+    ('{"schema": "firmware-bridge/calibration", "schema_version": 3}', "schema_version"),
     ('{"schema": "something-else", "schema_version": 1}', "schema"),
     ('[1, 2]', None),
 ])

@@ -72,7 +72,7 @@ import numpy as np
 from firmware_bridge.angles import wrap_pi
 
 from .calibration import Calibration
-from .ikf import FilterConfig, initial_covariance
+from .ikf import MODE_BLOCKS, FilterConfig, initial_covariance
 from .model import PARAM_ROWS
 from .noise import NoiseConfig
 from .state import PARAMETER_STATES, ErrorState
@@ -142,6 +142,9 @@ class BatchedIKF:
                  noise: NoiseConfig | Sequence[NoiseConfig] | None = None) -> None:
         if n < 1:
             raise ValueError(f"n must be >= 1, got {n}")
+        if config.mode in MODE_BLOCKS:
+            raise ValueError(f"the batched filter covers the nine-state modes; mode {config.mode!r} adds state "
+                             "blocks (use IndirectKalmanFilter)")
         noises = _noises(noise, config, n)
         if noises is None:  # one setting for all: scalars, as before
             if isinstance(noise, NoiseConfig) and noise != config.noise:

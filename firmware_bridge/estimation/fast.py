@@ -8,6 +8,10 @@ Prediction. ``F = I + E`` where E has a dozen entries in rows 0, 1, 2, 6, and
         D = [ P 0 ]
             [ 0 I ]                P' = M D M^T = F P F^T + G V G^T + diag(q) dt
 
+With a :class:`~.blocks.StateLayout` whose blocks add states (mode ``ogcd``), ``F``
+grows by the blocks' identity rows and coupling entries and ``M`` by their
+random-walk columns; the same two products (compiled or numpy) serve any size.
+
 ``M`` lives in a work array: only the non-identity entries of F and the noise
 columns are written each step, through precomputed index arrays, so the step
 costs two small matrix products instead of building F and Q densely.
@@ -31,6 +35,7 @@ evaluates that form densely).
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -38,10 +43,12 @@ from . import compiled
 from .model import F_PATTERN, G_PATTERN, PARAM_ROWS
 from .state import N_STATES
 
+if TYPE_CHECKING:
+    from .blocks import StateLayout
+
 __all__ = ["Propagator", "scalar_update", "scalar_update_numpy"]
 
 _N_NOISE = 3
-_N_COLS = N_STATES + _N_NOISE + len(PARAM_ROWS)
 
 
 class Propagator:
@@ -53,9 +60,10 @@ class Propagator:
     array of flat indices into ``M``.
     """
 
-    __slots__ = ("_templates", "_flat", "_gcol", "_d", "_rates", "_dt_s", "_param_std", "compiled")
+    __slots__ = ("_templates", "_flat", "_gcol", "_d", "_rates", "_dt_s", "_param_std", "_n", "compiled")
 
-    def __init__(self, param_rw_var_per_s: tuple[float, ...], *, use_compiled: bool | None = None) -> None:
+    def __init__(self, param_rw_var_per_s: tuple[float, ...], *, use_compiled: bool | None = None,
+                 layout: StateLayout | None = None) -> None:
         #: the product in one compiled call (:mod:`.compiled`), else the numpy products
         available = compiled.AVAILABLE
         self.compiled = available if use_compiled is None else bool(use_compiled and available)
@@ -63,36 +71,49 @@ class Propagator:
             compiled.warm()  # scalar_update is compiled too, whatever this propagator uses
         if len(param_rw_var_per_s) != len(PARAM_ROWS):
             raise ValueError(f"need {len(PARAM_ROWS)} parameter random-walk rates")
-        self._rates = tuple(float(r) for r in param_rw_var_per_s)
+        # a layout with blocks (blocks.py) adds its states after the nine: identity rows, their random
+        # walks after the parameters', and its coupling entries after F's; without one, the nine states
+        n_states = N_STATES if layout is None else layout.n_states
+        rw_rows = PARAM_ROWS if layout is None else layout.random_walk_rows()
+        coupling = () if layout is None else layout.coupling_pattern()
+        rates = tuple(param_rw_var_per_s) + (() if layout is None else layout.block_rw_var_per_s())
+        self._n = n_states
+        self._rates = tuple(float(r) for r in rates)
+        n_cols = n_states + _N_NOISE + len(rw_rows)
         self._templates: dict[int, np.ndarray] = {}
         self._flat: dict[int, np.ndarray] = {}
         self._gcol = {kind: tuple(c for _, c in pattern) for kind, pattern in G_PATTERN.items()}
-        param_rows = list(PARAM_ROWS)
-        param_cols = [N_STATES + _N_NOISE + k for k in range(len(PARAM_ROWS))]
+        param_rows = list(rw_rows)
+        param_cols = [n_states + _N_NOISE + k for k in range(len(rw_rows))]
         for kind, f_pat in F_PATTERN.items():
-            template = np.zeros((N_STATES, _N_COLS))
-            template[:, :N_STATES] = np.eye(N_STATES)
+            template = np.zeros((n_states, n_cols))
+            template[:, :n_states] = np.eye(n_states)
             self._templates[kind] = template
-            # the order of the values predict() writes: F's entries, G's scaled entries, parameter noise
-            rows = [r for r, _ in f_pat] + [r for r, _ in G_PATTERN[kind]] + param_rows
-            cols = [c for _, c in f_pat] + [N_STATES + c for _, c in G_PATTERN[kind]] + param_cols
+            # the order of the values predict() writes: F's entries, G's scaled entries, parameter noise,
+            # then the blocks' coupling entries of F
+            rows = [r for r, _ in f_pat] + [r for r, _ in G_PATTERN[kind]] + param_rows + [r for r, _ in coupling]
+            cols = ([c for _, c in f_pat] + [n_states + c for _, c in G_PATTERN[kind]] + param_cols
+                    + [c for _, c in coupling])
             self._flat[kind] = np.ravel_multi_index((np.array(rows), np.array(cols)), template.shape)
-        self._d = np.zeros((_N_COLS, _N_COLS))
-        self._d[N_STATES:, N_STATES:] = np.eye(_N_COLS - N_STATES)
+        self._d = np.zeros((n_cols, n_cols))
+        self._d[n_states:, n_states:] = np.eye(n_cols - n_states)
         self._dt_s = math.nan
-        self._param_std: tuple[float, ...] = (0.0,) * len(PARAM_ROWS)  # no parameter noise before set_dt
+        self._param_std: tuple[float, ...] = (0.0,) * len(rw_rows)  # no parameter noise before set_dt
 
     def predict(self, p: np.ndarray, kind: int, f_values: tuple[float, ...], g_values: tuple[float, ...],
-                noise_var: tuple[float, float, float]) -> np.ndarray:
-        """Return ``F P F^T + Q`` (a new array, exactly symmetric). Call :meth:`set_dt` first."""
+                noise_var: tuple[float, float, float], coupling_values: tuple[float, ...] = ()) -> np.ndarray:
+        """Return ``F P F^T + Q`` (a new array, exactly symmetric). Call :meth:`set_dt` first.
+
+        ``coupling_values``: the layout's block coupling entries of F (``StateLayout.coupling_values``).
+        """
         m = self._templates[kind]  # the work array: every step writes the same entries, the rest is fixed
         std = (math.sqrt(noise_var[0]), math.sqrt(noise_var[1]), math.sqrt(noise_var[2]))
         m.put(self._flat[kind], f_values + tuple([v * std[c] for c, v in zip(self._gcol[kind], g_values)])
-              + self._param_std)
+              + self._param_std + coupling_values)
         if self.compiled:
             return compiled.predict_kernel(p, m)
         d = self._d
-        d[:N_STATES, :N_STATES] = p
+        d[:self._n, :self._n] = p
         fpf = m.dot(d).dot(m.T)  # ndarray.dot: the least call overhead for 9x17 products
         out = fpf + fpf.T  # a new array: ``fpf += fpf.T`` would copy its overlapping operand first
         out *= 0.5

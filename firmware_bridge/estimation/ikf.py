@@ -25,7 +25,13 @@ are a ValueError (a caller bug, not sensor data).
 Modes: ``odometry`` (main system only, covariance still propagated),
 ``gyro`` (Borenstein's gyrodometry baseline: heading increments from the
 calibrated gyro, distance from odometry, nothing learnt), ``og`` (update A),
-``ogc`` (updates A and B).
+``ogc`` (updates A and B), ``ogcd`` (updates A and B with the compass deviation
+as four more states, ``deviation.py``: the nine states plus the
+``compass_deviation`` block of ``blocks.py``; update B then uses the deviation
+model, the reading's age and the residual compass noise instead of the
+correlation-inflated accuracy). The first four are the nine-state filter whose
+arithmetic :mod:`.fast` and :mod:`.compiled` serve; ``ogcd`` runs the same code on
+13 states (both kernels take any size).
 
 Compass gate (never latches)::
 
@@ -54,16 +60,27 @@ import numpy as np
 
 from firmware_bridge.angles import wrap_pi
 
-from . import compiled, model, unobserved
+from . import compiled, deviation, model, unobserved
+from .blocks import StateBlock, StateLayout
 from .calibration import Calibration
 from .fast import Propagator, scalar_update
-from .nav import KIND_GYRO_HEADING, KIND_ODOMETRY, NavState, propagate
+from .nav import KIND_GYRO_HEADING, KIND_ODOMETRY, KIND_ODOMETRY_NO_GYRO, NavState, propagate
 from .noise import NoiseConfig
 from .state import N_STATES, PARAMETER_STATES
 
-__all__ = ["FilterConfig", "IndirectKalmanFilter", "StepResult", "MODES", "initial_covariance"]
+__all__ = ["FilterConfig", "IndirectKalmanFilter", "StepResult", "MODES", "MODE_BLOCKS", "initial_covariance",
+           "layout_for"]
 
-MODES = ("odometry", "gyro", "og", "ogc")
+MODES = ("odometry", "gyro", "og", "ogc", "ogcd")
+#: the state blocks (blocks.py) each mode adds to the nine base states
+MODE_BLOCKS: dict[str, tuple[str, ...]] = {"ogcd": (deviation.BLOCK_NAME,)}
+#: prior sigmas of the deviation coefficients B, C, D, E (deg) when neither config nor a calibration file
+#: gives them: the emulated CMPS03's one-cycle deviation has amplitude U(0, 3) deg at a uniform phase, so
+#: B = amp cos(phase) has an RMS of sqrt(E[amp^2] / 2) = 1.22 deg; D, E (soft iron): a guess
+DEVIATION_PRIOR_STD_DEG = (1.5, 1.5, 1.0, 1.0)
+#: prior sigma of the compass offset's error a (deg): a captured offset is the mean of the readings at
+#: standstill (20 readings of 1 deg noise: 0.22 deg); a configured offset's is its accuracy
+OFFSET_ERROR_STD_DEG = 0.3
 # rows 0, 1, 2, 6 of C from (c0, c1, c2, c6, 0, 0): gather indices for a 9-vector
 _C_ORDER = np.array([0, 1, 2, 4, 4, 4, 3, 5, 5])
 
@@ -78,6 +95,15 @@ class FilterConfig:
     gate_b_chi2: float = 9.0
     compass_fail_after_s: float = 5.0
     compass_recover_consistent_n: int = 10
+    # -- ogcd: the deviation's prior (B, C, D, E; rad; deviation.py), unless a calibration file has them,
+    #    and the sigma of the offset's error a (its mean is 0: the offset is what it is)
+    compass_deviation_prior_rad: tuple[float, ...] = (0.0, 0.0, 0.0, 0.0)
+    compass_deviation_prior_std_rad: tuple[float, ...] = tuple(math.radians(v) for v in DEVIATION_PRIOR_STD_DEG)
+    compass_offset_error_std_rad: float = math.radians(OFFSET_ERROR_STD_DEG)
+    #: the compass offset was captured at the start heading ("auto"): deviation A cancels (deviation.py)
+    compass_offset_captured: bool = True
+    #: the driver's heading offset (deg) for a reading given without its bearing (ogcd; API use)
+    compass_offset_deg: float = 0.0
 
     def __post_init__(self) -> None:
         if self.mode not in MODES:
@@ -89,20 +115,50 @@ class FilterConfig:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
         if self.compass_recover_consistent_n < 1:
             raise ValueError("compass_recover_consistent_n must be >= 1")
+        for name in ("compass_deviation_prior_rad", "compass_deviation_prior_std_rad"):
+            values = getattr(self, name)
+            if len(values) != 4 or not all(math.isfinite(v) for v in values):
+                raise ValueError(f"{name} needs four finite numbers (B, C, D, E), got {values!r}")
+        if min(self.compass_deviation_prior_std_rad) <= 0.0 or not self.compass_offset_error_std_rad > 0.0:
+            raise ValueError("compass_deviation_prior_std_rad and compass_offset_error_std_rad must be > 0")
 
     @property
     def update_a_on(self) -> bool:
-        return self.mode in ("og", "ogc")
+        return self.mode in ("og", "ogc", "ogcd")
 
     @property
     def update_b_on(self) -> bool:
-        return self.mode == "ogc"
+        return self.mode in ("ogc", "ogcd")
 
 
-def initial_covariance(noise: NoiseConfig, calibration: Calibration | None) -> np.ndarray:
+def layout_for(config: FilterConfig, calibration: Calibration | None = None) -> StateLayout:
+    """The state layout of ``config.mode``: the nine states plus the mode's blocks, each block's prior
+    from the calibration file when it has the block's values, else from the config."""
+    blocks: list[StateBlock] = []
+    for name in MODE_BLOCKS.get(config.mode, ()):
+        if name == deviation.BLOCK_NAME:
+            mean, std = config.compass_deviation_prior_rad, config.compass_deviation_prior_std_rad
+            if calibration is not None and calibration.deviation is not None and calibration.deviation_var is not None:
+                floor = [1e-4 * s * s for s in std]  # as for the parameters: a zero variance would freeze it
+                mean = calibration.deviation
+                std = tuple(math.sqrt(max(v, f)) for v, f in zip(calibration.deviation_var, floor))
+            # the offset's error a is this run's (a new offset each start): never from the file
+            blocks.append(deviation.deviation_block((0.0, *mean), (config.compass_offset_error_std_rad, *std),
+                                                    config.noise.compass_deviation_rw_std_rad_per_rtsec))
+    return StateLayout.of(blocks)
+
+
+def initial_covariance(noise: NoiseConfig, calibration: Calibration | None,
+                       layout: StateLayout | None = None) -> np.ndarray:
     """Start covariance: pose from the noise config (diagonal); parameters from a calibration file
-    (diagonal, its variances) or else the prior's second-moment matrix (``NoiseConfig.prior_parameter_cov``)."""
-    p = np.zeros((N_STATES, N_STATES))
+    (diagonal, its variances) or else the prior's second-moment matrix (``NoiseConfig.prior_parameter_cov``);
+    the layout's blocks (if any) after them, diagonal, their prior variances."""
+    n = N_STATES if layout is None else layout.n_states
+    p = np.zeros((n, n))
+    if layout is not None:
+        for block in layout.blocks:
+            cols = layout.columns(block.name)
+            p[cols, cols] = np.diag(block.prior_var)
     p[0, 0] = p[1, 1] = noise.initial_position_std_m ** 2
     p[2, 2] = p[6, 6] = noise.initial_heading_std_rad ** 2
     prior = noise.prior_parameter_var()
@@ -139,6 +195,9 @@ class StepResult:
     nis: Mapping[str, float | None]
     compass_state: str  # ok | rejecting | failed
     valid: bool
+    #: the block states' estimates and sigmas by name (mode ogcd: dev_b_rad ...), empty for the nine-state modes
+    extra: Mapping[str, float] = field(default_factory=dict)
+    extra_sigma: Mapping[str, float] = field(default_factory=dict)
 
     def to_dict(self) -> dict[str, Any]:
         out: dict[str, Any] = {}
@@ -161,8 +220,16 @@ class IndirectKalmanFilter:
         cal = calibration if calibration is not None else Calibration()
         x, y, theta = (float(v) for v in pose)
         self.nav = NavState(x, y, theta, theta, *cal.values)
-        self.P = initial_covariance(config.noise, calibration)
-        self._prop = Propagator(config.noise.parameter_rw_var_per_s())
+        #: the state layout: the nine states, plus the mode's blocks (ogcd: the compass deviation)
+        self.layout = layout_for(config, calibration)
+        extended = self.layout.extended
+        self.P = initial_covariance(config.noise, calibration, self.layout if extended else None)
+        #: the block states' estimates, in layout order (empty for the nine-state modes)
+        self.extra = np.array([v for b in self.layout.blocks for v in b.prior_mean], dtype=float)
+        self._prop = Propagator(config.noise.parameter_rw_var_per_s(), layout=self.layout if extended else None)
+        self._deviation = (self.layout.columns(deviation.BLOCK_NAME) if self.layout.has(deviation.BLOCK_NAME)
+                           else None)
+        self._theta_ref = theta  # the start heading: where an "auto" compass offset was captured
         self._kind = KIND_GYRO_HEADING if config.mode == "gyro" else KIND_ODOMETRY
         self._a_on = config.update_a_on
         self._b_on = config.update_b_on
@@ -190,12 +257,19 @@ class IndirectKalmanFilter:
         nav.theta_gyro_rad -= d[6]
         nav.eps_g += d[7]
         nav.bias_g_rad_s += d[8]
+        if len(d) > N_STATES:  # block states: truth - estimate residuals, added (blocks.py)
+            self.extra += dx[N_STATES:]
 
     # -- the step ------------------------------------------------------------------------------
     def advance(self, t_s: float, dt_s: float, d_left_m: float, d_right_m: float,
-                dpsi_rad: float | None, compass_heading_rad: float | None
+                dpsi_rad: float | None, compass_heading_rad: float | None, *,
+                compass_bearing_deg: float | None = None, compass_t_s: float | None = None
                 ) -> tuple[str, str, float | None, float | None]:
-        """One step without building a result: returns (update A, update B, NIS A, NIS B)."""
+        """One step without building a result: returns (update A, update B, NIS A, NIS B).
+
+        ``compass_bearing_deg`` and ``compass_t_s`` (the reading's bearing and read time) are used by
+        ``ogcd`` only (the offset and the reading's age, ``deviation.py``); the other modes ignore them.
+        """
         if not (dt_s > 0.0 and math.isfinite(dt_s)):
             raise ValueError(f"dt_s must be a finite number > 0, got {dt_s!r}")
         if not (math.isfinite(d_left_m) and math.isfinite(d_right_m)):
@@ -210,7 +284,11 @@ class IndirectKalmanFilter:
         self._prop.set_dt(dt_s)
         g_entries = model.noise_entries(inc)
         variances = model.noise_variances(inc, noise)
-        self.P = self._prop.predict(self.P, inc.kind, model.transition_entries(inc), g_entries, variances)
+        if not self.layout.extended:
+            self.P = self._prop.predict(self.P, inc.kind, model.transition_entries(inc), g_entries, variances)
+        else:
+            self.P = self._prop.predict(self.P, inc.kind, model.transition_entries(inc), g_entries, variances,
+                                        self.layout.coupling_values(inc))
         upd_a = upd_b = "off"
         nis_a = nis_b = None
         if self._a_on:
@@ -223,6 +301,12 @@ class IndirectKalmanFilter:
                 # H C = 0: S needs no C term
                 if compiled.AVAILABLE:
                     u, hph = compiled.update_a_vector_kernel(self.P, h3, h4, h5, h7, h8, *c)
+                elif self.layout.extended:  # the same for a P with block states (H1 is zero there)
+                    h = np.zeros(self.layout.n_states)
+                    h[3], h[4], h[5], h[7], h[8] = h3, h4, h5, h7, h8
+                    u = self.P.dot(h)
+                    hph = float(h.dot(u))
+                    u[[0, 1, 2, 6]] += np.array(c)
                 else:
                     h = np.array((0.0, 0.0, 0.0, h3, h4, h5, 0.0, h7, h8))
                     u = self.P.dot(h)
@@ -249,19 +333,56 @@ class IndirectKalmanFilter:
         if self._b_on:
             if compass_heading_rad is None:
                 upd_b = "skipped"
-            else:
+            elif self._deviation is None:
                 upd_b, nis_b = self._update_compass(t_s, dt_s, compass_heading_rad)
+            else:
+                upd_b, nis_b = self._update_compass(t_s, dt_s, compass_heading_rad,
+                                                    self._deviation_row(t_s, dt_s, inc, compass_heading_rad,
+                                                                        compass_bearing_deg, compass_t_s))
         return upd_a, upd_b, nis_a, nis_b
 
-    def _update_compass(self, t_s: float, dt_s: float, heading_rad: float) -> tuple[str, float]:
+    def _deviation_row(self, t_s: float, dt_s: float, inc: Any, heading_rad: float, bearing_deg: float | None,
+                       read_t_s: float | None) -> tuple[float, np.ndarray, float, float]:
+        """ogcd's update B (deviation.py): innovation, H row, R, and the raw variance the gate uses."""
         cfg = self.config
-        r = model.r_update_b(cfg.noise, dt_s)
-        y = wrap_pi(self.nav.theta_rad - heading_rad)
-        u = self.P[:, 2].copy()
-        p22 = float(u[2])
-        s = p22 + r
-        # gate on one reading's plausibility (raw variance); fuse with the correlation-inflated R
-        nis = y * y / (p22 + cfg.noise.compass_var_rad2)
+        noise = cfg.noise
+        cols = self._deviation
+        assert cols is not None
+        block = tuple(self.extra[cols.start - N_STATES:cols.stop - N_STATES].tolist())
+        if bearing_deg is not None and math.isfinite(bearing_deg):
+            offset = wrap_pi(heading_rad + math.radians(bearing_deg))  # theta_C = o - bearing
+        else:
+            offset = math.radians(cfg.compass_offset_deg)
+        rotation = inc.dtheta_odo_rad if inc.kind == KIND_ODOMETRY_NO_GYRO else inc.dpsi_rad
+        age_s = (0.0 if read_t_s is None else t_s - read_t_s) + 0.5 * noise.compass_update_period_s
+        row = deviation.update_b_row(self.nav.theta_rad, heading_rad, block, offset,
+                                     theta_ref_rad=self._theta_ref if cfg.compass_offset_captured else 0.0,
+                                     captured=cfg.compass_offset_captured, yaw_rate_rad_s=rotation / dt_s,
+                                     age_s=age_s, update_period_s=noise.compass_update_period_s)
+        h = np.zeros(self.layout.n_states)
+        h[2] = row.h_theta
+        h[cols] = row.h_block
+        white = noise.compass_residual_var_rad2
+        inflation = max(1.0, 2.0 * noise.compass_residual_correlation_time_s / dt_s)
+        return row.innovation_rad, h, white * inflation + row.age_var_rad2, white + row.age_var_rad2
+
+    def _update_compass(self, t_s: float, dt_s: float, heading_rad: float,
+                        deviation_row: tuple[float, np.ndarray, float, float] | None = None) -> tuple[str, float]:
+        cfg = self.config
+        if deviation_row is None:
+            r = model.r_update_b(cfg.noise, dt_s)
+            y = wrap_pi(self.nav.theta_rad - heading_rad)
+            u = self.P[:, 2].copy()
+            p22 = float(u[2])
+            s = p22 + r
+            # gate on one reading's plausibility (raw variance); fuse with the correlation-inflated R
+            nis = y * y / (p22 + cfg.noise.compass_var_rad2)
+        else:  # ogcd: H2 has the heading and the deviation columns (deviation.py)
+            y, h, r, raw_var = deviation_row
+            u = self.P.dot(h)
+            hph = float(h.dot(u))
+            s = hph + r
+            nis = y * y / (hph + raw_var)
         if nis <= cfg.gate_b_chi2:
             self.P, dx = scalar_update(self.P, u, s, y)
             self._feedback(dx)
@@ -305,16 +426,20 @@ class IndirectKalmanFilter:
         self.counts["B_resets"] += 1
 
     def step(self, t_s: float, dt_s: float, d_left_m: float, d_right_m: float,
-             dpsi_rad: float | None, compass_heading_rad: float | None) -> StepResult:
+             dpsi_rad: float | None, compass_heading_rad: float | None, *,
+             compass_bearing_deg: float | None = None, compass_t_s: float | None = None) -> StepResult:
         """Advance one tick; ``dpsi_rad`` is the raw gyro integral over the same interval
-        (None when stale), ``compass_heading_rad`` theta_C (None when not fresh)."""
+        (None when stale), ``compass_heading_rad`` theta_C (None when not fresh); the reading's
+        bearing and read time serve ``ogcd`` (:meth:`advance`)."""
         upd_a, upd_b, nis_a, nis_b = self.advance(t_s, dt_s, d_left_m, d_right_m, dpsi_rad,
-                                                  compass_heading_rad)
+                                                  compass_heading_rad, compass_bearing_deg=compass_bearing_deg,
+                                                  compass_t_s=compass_t_s)
         return self.result(t_s, {"A": upd_a, "B": upd_b}, {"A": nis_a, "B": nis_b})
 
     def step_accounted(self, t_s: float, dt_s: float, d_left_m: float, d_right_m: float,
                        dpsi_rad: float | None, compass_heading_rad: float | None, *,
-                       gap_s: float = 0.0) -> StepResult:
+                       gap_s: float = 0.0, compass_bearing_deg: float | None = None,
+                       compass_t_s: float | None = None) -> StepResult:
         """:meth:`step` plus the covariance of what was not observed (:mod:`.unobserved`).
 
         ``gap_s``: seconds before this increment's start that no increment covers (the
@@ -329,7 +454,8 @@ class IndirectKalmanFilter:
         noise = self.config.noise
         if gap_s > 0.0:
             self.inflate_pose(unobserved.gap_inflation(gap_s, *self._last_rates))
-        upd_a, upd_b, nis_a, nis_b = self.advance(t_s, dt_s, d_left_m, d_right_m, dpsi_rad, compass_heading_rad)
+        upd_a, upd_b, nis_a, nis_b = self.advance(t_s, dt_s, d_left_m, d_right_m, dpsi_rad, compass_heading_rad,
+                                                  compass_bearing_deg=compass_bearing_deg, compass_t_s=compass_t_s)
         if upd_a == "rejected":
             # the heading followed the gyro: right after a bump, wrong by y after a corrupted gyro reading;
             # it owes the disagreement beyond the gate squared now, and the rest of the run's summed
@@ -378,11 +504,17 @@ class IndirectKalmanFilter:
 
     # -- reporting ---------------------------------------------------------------------------------
     def calibration(self) -> Calibration:
-        """The current parameter estimates and their variances (for Calibration.save)."""
+        """The current parameter estimates and their variances (for Calibration.save); with the
+        deviation block (ogcd) its coefficients too."""
         n = self.nav
         d = np.diag(self.P)
+        dev = dev_var = None
+        if self._deviation is not None:
+            cols = self._deviation
+            dev = tuple(self.extra[cols.start - N_STATES + 1:cols.stop - N_STATES].tolist())  # B..E, not a
+            dev_var = tuple(float(v) for v in d[cols][1:])
         return Calibration(n.eps_r, float(d[3]), n.eps_l, float(d[4]), n.b_m, float(d[5]), n.eps_g,
-                           float(d[7]), n.bias_g_rad_s, float(d[8]))
+                           float(d[7]), n.bias_g_rad_s, float(d[8]), deviation=dev, deviation_var=dev_var)
 
     def result(self, t_s: float, updates: Mapping[str, str], nis: Mapping[str, float | None]) -> StepResult:
         n = self.nav
@@ -393,7 +525,17 @@ class IndirectKalmanFilter:
                  and math.isfinite(n.x_m + n.y_m + n.theta_rad))
         sig = [math.sqrt(abs(v)) if math.isfinite(v) else math.nan for v in diag]
         cov = (tuple(rows[0][:3]), tuple(rows[1][:3]), tuple(rows[2][:3]))
+        extra: dict[str, float] = {}
+        extra_sigma: dict[str, float] = {}
+        if self.layout.extended:
+            names = self.layout.state_names()
+            values = self.extra.tolist()
+            for k, name in enumerate(names):
+                v = rows[N_STATES + k][N_STATES + k]
+                extra[name] = values[k]
+                extra_sigma[name] = math.sqrt(abs(v)) if math.isfinite(v) else math.nan
+                valid = valid and v >= 0.0
         return StepResult(t_s, n.x_m, n.y_m, wrap_pi(n.theta_rad), wrap_pi(n.theta_gyro_rad),
                           cov, n.eps_r, n.eps_l, n.b_m, n.eps_g, n.bias_g_rad_s,
                           sig[3], sig[4], sig[5], sig[7], sig[8], dict(updates), dict(nis),
-                          self.compass_state, valid)
+                          self.compass_state, valid, extra, extra_sigma)

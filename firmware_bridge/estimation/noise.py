@@ -81,6 +81,16 @@ class NoiseConfig:
     #    independent reading (first-order Gauss-Markov equivalence).
     compass_std_deg: float = 3.5
     compass_correlation_time_s: float = 3.0
+    # -- compass in mode ogcd, whose states carry the deviation: what is left of a reading's error is the
+    #    module's own noise (the emulated CMPS03: 1 deg white, plus the 0.1 deg word), inflated for the
+    #    time over which it stays correlated (as above), plus the spread of the reading's age inside the
+    #    module (its update period: the age is uniform in [0, period]; times the yaw rate)
+    compass_residual_std_deg: float = 1.0
+    compass_residual_correlation_time_s: float = 0.2
+    compass_update_period_s: float = 0.1
+    # -- the deviation coefficients are random constants with a tiny random walk (a payload change
+    #    moves them; not modelled further)
+    compass_deviation_rw_std_rad_per_rtsec: float = 1.0e-6
     # -- a bump (update A rejected) turns the robot about a contact point up to this far from the
     #    centre: the centre moves by up to lever * heading kick (half the P2DX wheelbase: a wheel
     #    catching an edge); see estimation/unobserved.py
@@ -117,6 +127,11 @@ class NoiseConfig:
     def compass_var_rad2(self) -> float:
         """Variance of one compass reading, before the correlation inflation (rad^2)."""
         return math.radians(self.compass_std_deg) ** 2
+
+    @property
+    def compass_residual_var_rad2(self) -> float:
+        """ogcd: variance of one reading once the deviation is modelled, before the inflation (rad^2)."""
+        return math.radians(self.compass_residual_std_deg) ** 2
 
     def parameter_rw_var_per_s(self) -> tuple[float, float, float, float, float]:
         """Random-walk variance rates of (eps_r, eps_l, b_m, eps_g, bias_g) per second."""

@@ -79,10 +79,18 @@ class TransportTaps(Protocol):
 
 def filter_config_from(cfg: BridgeConfig, mode: str) -> FilterConfig:
     noise = NoiseConfig(**cfg.filter.noise) if cfg.filter.noise else NoiseConfig()
+    offset = cfg.compass.heading_offset_deg
     return FilterConfig(mode=mode, wheelbase_nominal_m=cfg.robot.wheelbase_m, noise=noise,
                         gate_a_chi2=cfg.filter.gate_a_chi2, gate_b_chi2=cfg.filter.gate_b_chi2,
                         compass_fail_after_s=cfg.filter.compass_fail_after_s,
-                        compass_recover_consistent_n=cfg.filter.compass_recover_consistent_n)
+                        compass_recover_consistent_n=cfg.filter.compass_recover_consistent_n,
+                        # ogcd's deviation model (estimation/deviation.py): its prior, and where the offset came from
+                        compass_deviation_prior_rad=tuple(math.radians(v) for v in cfg.filter.compass_deviation_deg),
+                        compass_deviation_prior_std_rad=tuple(math.radians(v)
+                                                              for v in cfg.filter.compass_deviation_std_deg),
+                        compass_offset_error_std_rad=math.radians(cfg.filter.compass_offset_error_std_deg),
+                        compass_offset_captured=offset == "auto",
+                        compass_offset_deg=0.0 if isinstance(offset, str) else float(offset))
 
 
 def build_filters(cfg: BridgeConfig, modes: list[str], calibration: Calibration | None = None

@@ -71,10 +71,12 @@ def record_from_result(result: Any, *, tick: int, mode: str, link: str, health: 
         "theta_rad": float(r.theta_rad),
         "cov": [[float(v) for v in row] for row in r.cov_pose],
         "valid": bool(valid and r.valid),
+        # the five parameters, and a mode's block states after them (ogcd: the compass deviation, dev_b_rad ...)
         "calib": {"eps_r": float(r.eps_r), "eps_l": float(r.eps_l), "b_m": float(r.b_m), "eps_g": float(r.eps_g),
-                  "bias_g_rad_s": float(r.bias_g_rad_s)},
+                  "bias_g_rad_s": float(r.bias_g_rad_s), **{k: float(v) for k, v in r.extra.items()}},
         "calib_sigma": {"eps_r": float(r.sigma_eps_r), "eps_l": float(r.sigma_eps_l), "b_m": float(r.sigma_b_m),
-                        "eps_g": float(r.sigma_eps_g), "bias_g_rad_s": float(r.sigma_bias_g_rad_s)},
+                        "eps_g": float(r.sigma_eps_g), "bias_g_rad_s": float(r.sigma_bias_g_rad_s),
+                        **{k: float(v) for k, v in r.extra_sigma.items()}},
         "updates": dict(r.updates),
         "nis": {k: _num(v) for k, v in r.nis.items()},
         "compass_state": r.compass_state if compass_on else "off",
@@ -219,10 +221,12 @@ class NavigationBridge:
             self.counts["encoder_gaps"] += 1
         self._last_fused_t1_s = inc.t1_s
         heading = inputs.heading_rad
+        comp = inputs.compass  # its bearing and read time serve ogcd's deviation model (ikf.py)
+        bearing, read_t = (None, None) if comp is None else (comp.bearing_deg, comp.t_s)
         records = []
         for mode, f in self.filters.items():
             result = f.step_accounted(inc.t1_s, dt, inc.d_left_m, inc.d_right_m, inputs.dpsi_rad, heading,
-                                      gap_s=gap_s)
+                                      gap_s=gap_s, compass_bearing_deg=bearing, compass_t_s=read_t)
             rec = record_from_result(result, tick=inputs.index, mode=mode, link=inputs.link, health=health,
                                      valid=link_ok, compass_on=self.compass is not None)
             records.append(rec)

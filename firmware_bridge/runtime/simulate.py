@@ -152,7 +152,8 @@ def simulate_run(spec: RunSpec, *, on_record: Callable[[dict[str, Any]], None] |
         if capture is not None:
             capture.close()
     truth = rig.truth_array()
-    truth_cal = rig.true_calibration()
+    offset = station.startup.compass_offset_deg if station.startup is not None else None
+    truth_cal = rig.true_calibration(compass_offset_deg=offset if cfg.compass.heading_offset_deg == "auto" else None)
     cal = station.null_calibration
     if cal is not None and cal.accepted and station.gyro_source is not None:
         # the start-up null calibration removed part of the bias: the filter sees only the residual
@@ -191,8 +192,9 @@ def simulate_run(spec: RunSpec, *, on_record: Callable[[dict[str, Any]], None] |
             "heading_rmse_deg": float(math.degrees(math.sqrt(float(np.mean(dth ** 2))))),
             "nees": nees,
             "nees_mid": nees_mid,
-            "calibration": {k: {"estimate": calib[k], "sigma": sigma[k], "truth": truth_cal[k]}
-                            for k in CALIBRATION_NAMES},
+            # the five parameters, and the mode's block states (ogcd: the deviation coefficients)
+            "calibration": {k: {"estimate": calib[k], "sigma": sigma[k], "truth": truth_cal.get(k, math.nan)}
+                            for k in calib},
         }
         if spec.keep_trajectories:
             trajectories[mode] = np.column_stack([t, x, y, th])
@@ -259,7 +261,9 @@ def summarize(results: Sequence[RunResult]) -> dict[str, Any]:
                      "mid_route_inside": bool(lo <= float(np.mean(nees_mid)) <= hi)},
             "calibration": {},
         }
-        for k in CALIBRATION_NAMES:
+        names = list(CALIBRATION_NAMES) + [k for k in (ms[0].get("calibration", {}) if ms else {})
+                                           if k not in CALIBRATION_NAMES]
+        for k in names:
             est = np.array([m["calibration"][k]["estimate"] for m in ms if "calibration" in m])
             sig = np.array([m["calibration"][k]["sigma"] for m in ms if "calibration" in m])
             tru = np.array([m["calibration"][k]["truth"] for m in ms if "calibration" in m])

@@ -39,13 +39,14 @@ def format_summary(summary: dict[str, Any]) -> str:
         fe, hr, ne = m["final_error_m"], m["heading_rmse_deg"], m["nees"]
         lines.append(f"{mode:9} {fe['median'] * 100:14.1f} cm {fe['p90'] * 100:5.1f} cm {hr['median']:13.2f} deg "
                      f"{hr['p90']:5.2f} {ne['mean']:10.2f}   [{ne['bounds'][0]:.2f}, {ne['bounds'][1]:.2f}]")
-    for mode in ("og", "ogc"):
+    for mode in ("og", "ogc", "ogcd"):
         cal = summary["modes"].get(mode, {}).get("calibration")
         if not cal:
             continue
-        lines.append(f"calibration ({mode}): name  estimate  sigma  truth  (medians over runs; rmse)")
+        lines.append(f"calibration ({mode}): name  estimate  sigma  truth  (medians over runs; rmse; nrms)")
         for name, c in cal.items():
-            lines.append(f"  {name:13} {c['estimate']:+.5f} {c['sigma']:.5f} {c['truth']:+.5f}  rmse {c['rmse']:.5f}")
+            lines.append(f"  {name:13} {c['estimate']:+.5f} {c['sigma']:.5f} {c['truth']:+.5f}  rmse {c['rmse']:.5f}"
+                         f"  nrms {c['normalized_rms']:.2f}")
     return "\n".join(lines)
 
 
