@@ -17,6 +17,7 @@ figures are None and ``note`` says so.
 from __future__ import annotations
 
 import argparse
+import math
 import time
 
 import numpy as np
@@ -62,6 +63,8 @@ class _FilterPyIKF:
         self.kf = KalmanFilter(dim_x=9, dim_z=1)
         self.kf.P = initial_covariance(config.noise, None)
         self.kf.x = np.zeros((9, 1))
+        self._m2 = config.deviation_second_moments()
+        self._dwell = model.HeadingDwell(math.radians(config.noise.compass_decorrelation_deg))
 
     def _feedback(self) -> None:
         d = self.kf.x[:, 0]
@@ -96,11 +99,14 @@ class _FilterPyIKF:
         else:  # a rejected update A: the heading follows the gyro over the interval (as the project does)
             self.nav.theta_rad -= z
             kf.P[2, 2] += noise.gyro_arw_rad_per_rtsec ** 2 * dt_s
-        # update B
+        # update B (ogc's compass noise: the deviation it does not estimate, held while the heading is held)
         h2 = model.h_update_b().reshape(1, 9)
         y = wrap_pi(self.nav.theta_rad - compass_rad)
-        if y * y / (kf.P[2, 2] + noise.compass_var_rad2) <= cfg.gate_b_chi2:
-            kf.update(np.array([[y]]), R=np.array([[model.r_update_b(noise, dt_s)]]), H=h2)
+        var = model.ogc_compass_var(noise, self._m2, self.nav.theta_rad, 0.0, math.radians(cfg.compass_offset_deg),
+                                    cfg.compass_offset_captured)
+        r = model.r_update_b(noise, dt_s, self._dwell.update(t_s, self.nav.theta_rad), var)
+        if y * y / (kf.P[2, 2] + var) <= cfg.gate_b_chi2:
+            kf.update(np.array([[y]]), R=np.array([[r]]), H=h2)
             self._feedback()
 
 

@@ -111,6 +111,11 @@ class Cmps03Emulator(I2cDevice):
         self.calibration_points_deg: list[float] = []
         self.calibrated = False
         self.samples = 0
+        #: clock time of the newest sample, and the ages of the samples reads returned (sum, count):
+        #: the latency a driver's reading carries (the truth of ogcd's compass_lag_s)
+        self.last_sample_s: float | None = None
+        self.read_age_sum_s = 0.0
+        self.read_age_n = 0
         self._regs[reg.REG_REVISION] = revision
         self._timer = None
         self._sample()
@@ -150,6 +155,7 @@ class Cmps03Emulator(I2cDevice):
             self._regs[4:6] = (int(round(1000 * math.cos(rad))) & 0xFFFF).to_bytes(2, "big")
             self._regs[6:8] = (int(round(1000 * math.sin(rad))) & 0xFFFF).to_bytes(2, "big")
             self.samples += 1
+            self.last_sample_s = self.clock.now() if self.clock is not None else None
 
     def set_update_period(self, period_s: float) -> None:
         with self._lock:
@@ -191,6 +197,9 @@ class Cmps03Emulator(I2cDevice):
     def read(self, n: int) -> bytes:
         self._nack_if_dead()
         with self._lock:
+            if self.clock is not None and self.last_sample_s is not None and self._pointer <= reg.REG_BEARING_WORD:
+                self.read_age_sum_s += self.clock.now() - self.last_sample_s
+                self.read_age_n += 1
             out = bytearray()
             for _ in range(n):
                 value = self._regs[self._pointer]

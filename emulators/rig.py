@@ -231,7 +231,8 @@ class EmulatedRig:
             bearing = (self.world.params.bearing_at_theta0_deg - math.degrees(start)) % 360.0
             reading = bearing + c.offset_deg + c.deviation_deg(bearing)
             a = math.radians(math.remainder(compass_offset_deg - reading, 360.0))
-        out.update(zip(STATES, (a, *coefs)))
+        lag = c.read_age_sum_s / c.read_age_n if c.read_age_n else math.nan  # the mean age of the samples read
+        out.update(zip(STATES, (a, *coefs, lag)))
         return out
 
     def truth_now(self) -> Any:

@@ -86,6 +86,9 @@ class ReferenceIKF:
         self.reject_since = None
         self.good_in_a_row = 0
         self.prev_y = None
+        # ogc's compass noise: the deviation it does not estimate, correlated while the heading is held
+        self.theta_ref = theta
+        self.dwell_theta, self.dwell_since = theta, None
 
     # -- one step of the main system, and its linearisation --------------------------------------
     def _propagate(self, dt: float, d_left: float, d_right: float, dpsi_meas: float | None):
@@ -195,13 +198,48 @@ class ReferenceIKF:
             out["B"] = "skipped" if compass is None else self._compass(t, dt, compass)
         return out
 
+    def _ogc_compass_var(self, compass):
+        """One reading's variance in ogc: the residual noise plus the deviation it does not estimate.
+
+        The reading is theta_C = o - (psi + a + h(psi)) at the bearing psi, h(psi) = B sin psi + C cos psi
+        + D sin 2psi + E cos 2psi; with the offset captured at the start heading (o = psi0 + a + h(psi0))
+        its error is a + h(psi) - h(psi0), psi = psi0 - (theta - theta_ref), psi0 = o (the filter takes
+        the coefficients as zero-mean with the config's prior second moments, so its variance is
+        E[a^2] + sum_k E[c_k^2] (phi_k(psi) - phi_k(psi0))^2); a configured offset: psi0 = o, the
+        reference terms drop (phi_k(psi0) = 0).
+        """
+        cfg = self.cfg
+        o = math.radians(cfg.compass_offset_deg)
+        captured = cfg.compass_offset_captured
+        psi = o - (self.nav.theta_rad - self.theta_ref) if captured else o - self.nav.theta_rad
+        m2 = [cfg.compass_offset_error_std_rad ** 2] + [s * s + m * m for s, m in zip(
+            cfg.compass_deviation_prior_std_rad, cfg.compass_deviation_prior_rad)]
+
+        def phi(b):
+            return (math.sin(b), math.cos(b), math.sin(2 * b), math.cos(2 * b))
+
+        phi0 = phi(o) if captured else (0.0, 0.0, 0.0, 0.0)
+        return (math.radians(cfg.noise.compass_residual_std_deg) ** 2 + m2[0]
+                + sum(m * (p - p0) ** 2 for m, p, p0 in zip(m2[1:], phi(psi), phi0)))
+
+    def _dwell(self, t):
+        """How long the heading has stayed within compass_decorrelation_deg of where the dwell began."""
+        limit = math.radians(self.cfg.noise.compass_decorrelation_deg)
+        if limit <= 0.0:
+            return 0.0
+        if self.dwell_since is None or abs(self.nav.theta_rad - self.dwell_theta) > limit:
+            self.dwell_theta, self.dwell_since = self.nav.theta_rad, t
+        return t - self.dwell_since
+
     def _compass(self, t, dt, compass):
         cfg, noise = self.cfg, self.cfg.noise
         sigma = math.radians(noise.compass_std_deg)
         H = _e(2)
-        R = sigma ** 2 * max(1.0, 2.0 * noise.compass_correlation_time_s / dt)
+        var = self._ogc_compass_var(compass)
+        R = var * max(1.0, 2.0 * max(noise.compass_correlation_time_s,
+                                     min(self._dwell(t), noise.compass_dwell_max_s)) / dt)
         S, y = self._innovation(H, R, _wrap(self.nav.theta_rad - compass))
-        if y * y / (self.P[2, 2] + sigma ** 2) <= cfg.gate_b_chi2:
+        if y * y / (self.P[2, 2] + var) <= cfg.gate_b_chi2:
             self._apply(H, R, S, y)
             self.state, self.reject_since = "ok", None
             return "applied"

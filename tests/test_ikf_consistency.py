@@ -31,8 +31,16 @@ from firmware_bridge.estimation.noise import NoiseConfig
 N_RUNS = 50
 CHECK_EVERY = 50
 # the filter's noise matched to this synthetic world (synthetic_drive's encoder noise 1e-5 m^2/m and
-# its white 1 deg + 2.5 deg sinusoidal compass), not the defaults, which describe the emulated floor
-NOISE = NoiseConfig(encoder_var_m2_per_m=1.0e-5, compass_correlation_time_s=1.0)
+# its white 1 deg + 2.5 deg sinusoidal compass), not the defaults, which describe the emulated floor;
+# the compass's white part is white here (a new draw every step): no correlation time, the deviation
+# (a function of the heading) is ogc's dwell inflation's (model.py)
+NOISE = NoiseConfig(encoder_var_m2_per_m=1.0e-5, compass_correlation_time_s=0.0)
+# ogc's compass noise is the deviation it does not estimate (model.py): this world's compass reads the
+# absolute heading (no offset captured) with a one-cycle deviation of 2.5 deg at a uniform phase, i.e.
+# B, C of RMS 2.5/sqrt(2) deg, no two-cycle term and no offset error
+DEVIATION = {"compass_offset_captured": False,
+             "compass_deviation_prior_std_rad": (math.radians(2.5 / math.sqrt(2.0)),) * 2 + (1e-6, 1e-6),
+             "compass_offset_error_std_rad": 1e-6}
 
 
 def _prior() -> Calibration:
@@ -52,7 +60,8 @@ def monte_carlo():
     n_steps = runs.d_left_m.shape[1]
     out = {}
     for mode in ("odometry", "gyro", "og", "ogc"):
-        f = BatchedIKF(N_RUNS, FilterConfig(mode=mode, wheelbase_nominal_m=B_NOMINAL_M, noise=NOISE), calibration=prior)
+        f = BatchedIKF(N_RUNS, FilterConfig(mode=mode, wheelbase_nominal_m=B_NOMINAL_M, noise=NOISE, **DEVIATION),
+                       calibration=prior)
         nees_t = []
         for k in range(n_steps):
             f.step(runs.dt_s, runs.d_left_m[:, k], runs.d_right_m[:, k], runs.dpsi_rad[:, k],

@@ -195,6 +195,12 @@ class BatchedIKF:
         self._reject_since = np.full(n, math.nan)
         self._consistent_n = np.zeros(n, dtype=np.int64)
         self._last_innovation = np.full(n, math.nan)
+        # ogc's compass noise (IndirectKalmanFilter._ogc_compass_var, model.r_update_b): the deviation's
+        # second moments, the start heading, and per filter the heading held since when
+        self._theta_ref = float(pose[2])
+        self._deviation_m2 = config.deviation_second_moments()
+        self._dwell_theta = np.full(n, float(pose[2]))
+        self._dwell_since = np.full(n, math.nan)
         self.t_s = 0.0
         self._qdt_dt_s = math.nan
         self._qdt: list = [0.0] * 5
@@ -206,6 +212,11 @@ class BatchedIKF:
             self._compass_var: float | np.ndarray = nz.compass_var_rad2
             self._compass_tau_s: float | np.ndarray = nz.compass_correlation_time_s
             self._lever_m: float | np.ndarray = nz.bump_lever_arm_m
+            # ogc's compass noise: what is left of a reading once its deviation is modelled, and the
+            # correlation of the deviation while the heading is held
+            self._residual_var: float | np.ndarray = nz.compass_residual_var_rad2
+            self._decorrelation_rad: float | np.ndarray = math.radians(nz.compass_decorrelation_deg)
+            self._dwell_max_s: float | np.ndarray = nz.compass_dwell_max_s
         else:
             def col(fn) -> np.ndarray:
                 return np.array([fn(nz) for nz in noises], dtype=float)
@@ -216,6 +227,9 @@ class BatchedIKF:
             self._compass_var = col(lambda nz: nz.compass_var_rad2)
             self._compass_tau_s = col(lambda nz: nz.compass_correlation_time_s)
             self._lever_m = col(lambda nz: nz.bump_lever_arm_m)
+            self._residual_var = col(lambda nz: nz.compass_residual_var_rad2)
+            self._decorrelation_rad = col(lambda nz: math.radians(nz.compass_decorrelation_deg))
+            self._dwell_max_s = col(lambda nz: nz.compass_dwell_max_s)
         self._no = np.zeros(n, dtype=bool)  # read-only masks
         self._yes = np.ones(n, dtype=bool)
         nan = np.full(n, math.nan)
@@ -446,8 +460,9 @@ class BatchedIKF:
 
     # -- the step ---------------------------------------------------------------------------------
     def step(self, dt_s: float, d_left_m, d_right_m, dpsi_rad=None, compass_rad=None, *,
-             t_s: float | None = None) -> tuple[np.ndarray, np.ndarray]:
-        """Advance all filters; NaN in ``dpsi_rad``/``compass_rad`` means missing.
+             t_s: float | None = None, compass_bearing_deg=None) -> tuple[np.ndarray, np.ndarray]:
+        """Advance all filters; NaN in ``dpsi_rad``/``compass_rad`` means missing; ``compass_bearing_deg``
+        (the readings' bearings) gives the compass offset as IndirectKalmanFilter takes it (else the config's).
 
         Returns the per-filter outcome codes of update A and update B (see UPDATE_CODES).
         """
@@ -598,7 +613,7 @@ class BatchedIKF:
                 u2 -= c1 * c1[2]  # row 2 of the once-updated P
             if v_rejected is not None:
                 u2[2] += v_rejected
-            c2, reset = self._compass(compass_rad, u2, dt_s, code_b)
+            c2, reset = self._compass(compass_rad, u2, dt_s, code_b, compass_bearing_deg)
             if c2 is not None:
                 downdates.append(c2)
         if downdates:
@@ -614,7 +629,7 @@ class BatchedIKF:
 
     # -- the bridge's entry point: the step plus what was not observed (unobserved.py) ------------
     def step_accounted(self, t_s: float, dt_s: float, d_left_m, d_right_m, dpsi_rad=None, compass_rad=None, *,
-                       gap_s: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+                       gap_s: float = 0.0, compass_bearing_deg=None) -> tuple[np.ndarray, np.ndarray]:
         """:meth:`step` plus the covariance of what was not observed, as
         :meth:`IndirectKalmanFilter.step_accounted` adds it for each filter (:mod:`.unobserved`)::
 
@@ -625,7 +640,8 @@ class BatchedIKF:
             update A skipped during a run         var(theta) += (sum y)^2 - what the run already added
             update A applied                      the run ends
 
-        ``gap_s`` is the bridge's (one for all filters: they share the increments).
+        ``gap_s`` is the bridge's (one for all filters: they share the increments); ``compass_bearing_deg``
+        as for :meth:`step`.
         """
         if not (gap_s >= 0.0 and math.isfinite(gap_s)):
             raise ValueError(f"gap_s must be a finite number >= 0, got {gap_s!r}")
@@ -633,7 +649,8 @@ class BatchedIKF:
             d = np.abs(self._last_speed_m_s) * gap_s
             a = np.abs(self._last_yaw_rate_rad_s) * gap_s
             self._inflate_diag(d * d, a * a)
-        code_a, code_b = self.step(dt_s, d_left_m, d_right_m, dpsi_rad, compass_rad, t_s=t_s)
+        code_a, code_b = self.step(dt_s, d_left_m, d_right_m, dpsi_rad, compass_rad, t_s=t_s,
+                                   compass_bearing_deg=compass_bearing_deg)
         if self.config.update_a_on:
             rejected = code_a == _REJECTED
             if rejected.any():
@@ -696,7 +713,25 @@ class BatchedIKF:
         self._pk[_K88] = variance_rad2_s2
         self.bias_g_rad_s[:] = float(bias_rad_s)
 
-    def _compass(self, compass_rad, u: np.ndarray, dt_s: float, code_b: np.ndarray
+    def _ogc_compass_var(self, comp: np.ndarray, bearing_deg) -> np.ndarray:
+        """IndirectKalmanFilter._ogc_compass_var for every filter (deviation.noise_variance)."""
+        cfg = self.config
+        if bearing_deg is None:
+            psi0 = np.full(self.n, math.radians(cfg.compass_offset_deg))
+        else:
+            bearing = _as_vector(bearing_deg, self.n)
+            psi0 = np.where(np.isfinite(bearing), wrap_pi(comp + np.radians(bearing)), math.radians(cfg.compass_offset_deg))
+        captured = cfg.compass_offset_captured
+        psi = psi0 - (self.theta_rad - self._theta_ref) if captured else psi0 - self.theta_rad
+        m2 = self._deviation_m2
+        var = self._residual_var + m2[0]
+        for k, (f, m) in enumerate(zip((np.sin, np.cos, np.sin, np.cos), m2[1:5])):
+            arg = psi if k < 2 else 2.0 * psi
+            d = f(arg) - (f(psi0 if k < 2 else 2.0 * psi0) if captured else 0.0)
+            var = var + m * d * d
+        return var
+
+    def _compass(self, compass_rad, u: np.ndarray, dt_s: float, code_b: np.ndarray, bearing_deg=None
                  ) -> tuple[np.ndarray | None, np.ndarray | None]:
         """Update B from ``u = P e2``: feeds back, runs the gate state machine, returns the
         downdate vector (None: nothing fused) and the mask of heading resets (None: none)."""
@@ -710,10 +745,19 @@ class BatchedIKF:
             comp = _as_vector(compass_rad, n)
             have = np.isfinite(comp)
         all_have = bool(have.all())
-        tau = self._compass_tau_s
-        inflation = max(1.0, 2.0 * tau / dt_s) if isinstance(tau, float) else np.maximum(1.0, 2.0 * tau / dt_s)
-        var_raw = self._compass_var
-        r = var_raw * inflation
+        var_raw = self._ogc_compass_var(np.where(have, comp, 0.0), bearing_deg)
+        # the heading held since when (IndirectKalmanFilter._dwell), for the filters with a reading
+        limit_rad = self._decorrelation_rad
+        t = self.t_s
+        if np.any(limit_rad > 0.0):
+            moved = have & (~np.isfinite(self._dwell_since) | (np.abs(self.theta_rad - self._dwell_theta) > limit_rad))
+            self._dwell_theta[moved] = self.theta_rad[moved]
+            self._dwell_since[moved] = t
+            dwell = np.where(have & (limit_rad > 0.0), t - self._dwell_since, 0.0)
+        else:
+            dwell = np.zeros(n)
+        tau = np.maximum(self._compass_tau_s, np.minimum(dwell, self._dwell_max_s))
+        r = var_raw * np.maximum(1.0, 2.0 * tau / dt_s)
         if all_have:
             code_b[:] = _APPLIED
             y = wrap_pi(self.theta_rad - comp)
@@ -746,7 +790,6 @@ class BatchedIKF:
         self._reject_since[accept] = math.nan
         rej = have & ~accept
         code_b[rej] = _REJECTED
-        t = self.t_s
         start = rej & (state == 0)
         state[start] = 1
         self._reject_since[start] = t
@@ -757,7 +800,7 @@ class BatchedIKF:
         watch = rej & was_failed
         reset = None
         if watch.any():
-            limit = math.sqrt(cfg.gate_b_chi2) * math.sqrt(2.0) * np.sqrt(var_raw)
+            limit = math.sqrt(cfg.gate_b_chi2) * math.sqrt(2.0) * np.sqrt(self._compass_var)
             consistent = np.abs(wrap_pi(y - self._last_innovation)) <= limit
             self._consistent_n[watch] = np.where(consistent, self._consistent_n + 1, 0)[watch]
             self._last_innovation[watch] = y[watch]

@@ -122,6 +122,12 @@ class FilterConfig:
         if min(self.compass_deviation_prior_std_rad) <= 0.0 or not self.compass_offset_error_std_rad > 0.0:
             raise ValueError("compass_deviation_prior_std_rad and compass_offset_error_std_rad must be > 0")
 
+    def deviation_second_moments(self) -> tuple[float, ...]:
+        """E[a^2], E[B^2], ... E[E^2] under the config prior (rad^2): what ogc's compass noise includes."""
+        means = (0.0, *self.compass_deviation_prior_rad)
+        stds = (self.compass_offset_error_std_rad, *self.compass_deviation_prior_std_rad)
+        return tuple(s * s + m * m for s, m in zip(stds, means))
+
     @property
     def update_a_on(self) -> bool:
         return self.mode in ("og", "ogc", "ogcd")
@@ -142,9 +148,14 @@ def layout_for(config: FilterConfig, calibration: Calibration | None = None) -> 
                 floor = [1e-4 * s * s for s in std]  # as for the parameters: a zero variance would freeze it
                 mean = calibration.deviation
                 std = tuple(math.sqrt(max(v, f)) for v, f in zip(calibration.deviation_var, floor))
-            # the offset's error a is this run's (a new offset each start): never from the file
-            blocks.append(deviation.deviation_block((0.0, *mean), (config.compass_offset_error_std_rad, *std),
-                                                    config.noise.compass_deviation_rw_std_rad_per_rtsec))
+            # the offset's error a and the latency tau are this run's (a new offset and module clock phase each
+            # start): never from the file; tau uniform in [0, T_update]
+            noise = config.noise
+            period = noise.compass_update_period_s
+            rw = noise.compass_deviation_rw_std_rad_per_rtsec
+            blocks.append(deviation.deviation_block(
+                (0.0, *mean, 0.5 * period), (config.compass_offset_error_std_rad, *std, period / math.sqrt(12.0)),
+                (rw, rw, rw, rw, rw, noise.compass_lag_rw_std_s_per_rtsec)))
     return StateLayout.of(blocks)
 
 
@@ -230,6 +241,8 @@ class IndirectKalmanFilter:
         self._deviation = (self.layout.columns(deviation.BLOCK_NAME) if self.layout.has(deviation.BLOCK_NAME)
                            else None)
         self._theta_ref = theta  # the start heading: where an "auto" compass offset was captured
+        self._dwell = model.HeadingDwell(math.radians(config.noise.compass_decorrelation_deg), theta)  # ogc
+        self._deviation_m2 = config.deviation_second_moments()
         self._kind = KIND_GYRO_HEADING if config.mode == "gyro" else KIND_ODOMETRY
         self._a_on = config.update_a_on
         self._b_on = config.update_b_on
@@ -334,7 +347,7 @@ class IndirectKalmanFilter:
             if compass_heading_rad is None:
                 upd_b = "skipped"
             elif self._deviation is None:
-                upd_b, nis_b = self._update_compass(t_s, dt_s, compass_heading_rad)
+                upd_b, nis_b = self._update_compass(t_s, dt_s, compass_heading_rad, None, compass_bearing_deg)
             else:
                 upd_b, nis_b = self._update_compass(t_s, dt_s, compass_heading_rad,
                                                     self._deviation_row(t_s, dt_s, inc, compass_heading_rad,
@@ -349,34 +362,41 @@ class IndirectKalmanFilter:
         cols = self._deviation
         assert cols is not None
         block = tuple(self.extra[cols.start - N_STATES:cols.stop - N_STATES].tolist())
-        if bearing_deg is not None and math.isfinite(bearing_deg):
-            offset = wrap_pi(heading_rad + math.radians(bearing_deg))  # theta_C = o - bearing
-        else:
-            offset = math.radians(cfg.compass_offset_deg)
+        offset = self._compass_offset_rad(heading_rad, bearing_deg)
         rotation = inc.dtheta_odo_rad if inc.kind == KIND_ODOMETRY_NO_GYRO else inc.dpsi_rad
-        age_s = (0.0 if read_t_s is None else t_s - read_t_s) + 0.5 * noise.compass_update_period_s
         row = deviation.update_b_row(self.nav.theta_rad, heading_rad, block, offset,
                                      theta_ref_rad=self._theta_ref if cfg.compass_offset_captured else 0.0,
                                      captured=cfg.compass_offset_captured, yaw_rate_rad_s=rotation / dt_s,
-                                     age_s=age_s, update_period_s=noise.compass_update_period_s)
+                                     age_s=0.0 if read_t_s is None else t_s - read_t_s)
         h = np.zeros(self.layout.n_states)
         h[2] = row.h_theta
         h[cols] = row.h_block
         white = noise.compass_residual_var_rad2
         inflation = max(1.0, 2.0 * noise.compass_residual_correlation_time_s / dt_s)
-        return row.innovation_rad, h, white * inflation + row.age_var_rad2, white + row.age_var_rad2
+        return row.innovation_rad, h, white * inflation, white
+
+    def _compass_offset_rad(self, heading_rad: float, bearing_deg: float | None) -> float:
+        """The driver's offset: ``theta_C = o - bearing``, from the reading (else the config's)."""
+        if bearing_deg is not None and math.isfinite(bearing_deg):
+            return wrap_pi(heading_rad + math.radians(bearing_deg))
+        return math.radians(self.config.compass_offset_deg)
 
     def _update_compass(self, t_s: float, dt_s: float, heading_rad: float,
-                        deviation_row: tuple[float, np.ndarray, float, float] | None = None) -> tuple[str, float]:
+                        deviation_row: tuple[float, np.ndarray, float, float] | None = None,
+                        bearing_deg: float | None = None) -> tuple[str, float]:
         cfg = self.config
         if deviation_row is None:
-            r = model.r_update_b(cfg.noise, dt_s)
+            # ogc: the deviation it does not estimate, correlated while the heading is held (model.py)
+            var_raw = model.ogc_compass_var(cfg.noise, self._deviation_m2, self.nav.theta_rad, self._theta_ref,
+                                            self._compass_offset_rad(heading_rad, bearing_deg),
+                                            cfg.compass_offset_captured)
+            r = model.r_update_b(cfg.noise, dt_s, self._dwell.update(t_s, self.nav.theta_rad), var_raw)
             y = wrap_pi(self.nav.theta_rad - heading_rad)
             u = self.P[:, 2].copy()
             p22 = float(u[2])
             s = p22 + r
             # gate on one reading's plausibility (raw variance); fuse with the correlation-inflated R
-            nis = y * y / (p22 + cfg.noise.compass_var_rad2)
+            nis = y * y / (p22 + var_raw)
         else:  # ogcd: H2 has the heading and the deviation columns (deviation.py)
             y, h, r, raw_var = deviation_row
             u = self.P.dot(h)
@@ -511,8 +531,8 @@ class IndirectKalmanFilter:
         dev = dev_var = None
         if self._deviation is not None:
             cols = self._deviation
-            dev = tuple(self.extra[cols.start - N_STATES + 1:cols.stop - N_STATES].tolist())  # B..E, not a
-            dev_var = tuple(float(v) for v in d[cols][1:])
+            dev = tuple(self.extra[cols.start - N_STATES + 1:cols.start - N_STATES + 5].tolist())  # B..E
+            dev_var = tuple(float(v) for v in d[cols][1:5])
         return Calibration(n.eps_r, float(d[3]), n.eps_l, float(d[4]), n.b_m, float(d[5]), n.eps_g,
                            float(d[7]), n.bias_g_rad_s, float(d[8]), deviation=dev, deviation_var=dev_var)
 

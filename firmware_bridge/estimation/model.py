@@ -63,10 +63,16 @@ because ``H1 C = 0`` (H1 is zero in rows 0, 1, 2, 6). Ignoring C leaves the
 heading random walk of the slip noise uncorrected although z1 measures it
 (the gyro saw the true rotation), and made og's NEES sit at the band's lower edge.
 
-Measurement B (fused heading vs compass)::
+Measurement B (fused heading vs compass), mode ogc::
 
     z2 = wrap(theta_hat - theta_C),  H2 = e_2,
-    R2 = sigma_C^2 * max(1, 2*tau/dt)      (correlated error, see noise.py)
+    R2 = var_C * max(1, 2*tau/dt),   tau = max(tau_c, min(dwell, dwell_max))      (correlated error, noise.py)
+    var_C = sigma_r^2 + E[a^2] + sum_k E[c_k^2] (phi_k(psi) - phi_k(psi0))^2       (deviation.noise_variance)
+
+``var_C`` is the deviation the compass carries and ogc does not estimate, from the
+same prior ogcd starts from (ogcd estimates it: deviation.py); ``dwell`` is how long
+the heading has stayed within ``compass_decorrelation_deg`` (the deviation is a
+function of the heading: it stays while the heading stays).
 """
 
 from __future__ import annotations
@@ -75,13 +81,15 @@ import math
 
 import numpy as np
 
+from . import deviation
 from .nav import KIND_GYRO_HEADING, KIND_ODOMETRY, KIND_ODOMETRY_NO_GYRO, Increments
 from .noise import NoiseConfig
 from .state import N_STATES, PARAMETER_STATES
 
 __all__ = ["F_PATTERN", "G_PATTERN", "PARAM_ROWS", "transition_entries", "noise_entries",
            "noise_variances", "transition_matrix", "noise_matrix", "process_noise",
-           "h_update_a", "h_update_a_entries", "cross_covariance_a", "z_update_a", "r_update_a", "h_update_b", "r_update_b"]
+           "h_update_a", "h_update_a_entries", "cross_covariance_a", "z_update_a", "r_update_a", "h_update_b", "r_update_b",
+           "compass_inflation", "ogc_compass_var", "HeadingDwell"]
 
 #: (row, col) of F's non-identity entries, per kind, in the order transition_entries returns them
 F_PATTERN: dict[int, tuple[tuple[int, int], ...]] = {
@@ -230,9 +238,47 @@ def h_update_b() -> np.ndarray:
     return h
 
 
-def r_update_b(noise: NoiseConfig, dt_s: float) -> float:
-    """R2 (rad^2): the compass variance inflated for its correlation time."""
-    inflation = 1.0
-    if dt_s > 0.0:
-        inflation = max(1.0, 2.0 * noise.compass_correlation_time_s / dt_s)
-    return noise.compass_var_rad2 * inflation
+def ogc_compass_var(noise: NoiseConfig, second_moments: tuple[float, ...], theta_rad: float, theta_ref_rad: float,
+                    offset_rad: float, captured: bool = True) -> float:
+    """ogc: one reading's variance, ``sigma_r^2`` plus the deviation ogc does not estimate, at the bearing of
+    the heading ``theta_rad`` (``psi = o - (theta - theta_ref)`` captured, ``o - theta`` configured)."""
+    psi0 = offset_rad  # the bearing where the offset was taken (the deviation is zero-mean under the prior)
+    psi = psi0 - (theta_rad - theta_ref_rad) if captured else psi0 - theta_rad
+    return noise.compass_residual_var_rad2 + deviation.noise_variance(second_moments, psi, psi0, captured=captured)
+
+
+class HeadingDwell:
+    """How long the heading has stayed within ``limit_rad`` of where it was when the dwell began (ogc's
+    compass correlation: the deviation stays while the heading stays). ``limit_rad`` 0: always 0."""
+
+    __slots__ = ("limit_rad", "theta_rad", "since_s")
+
+    def __init__(self, limit_rad: float, theta_rad: float = 0.0) -> None:
+        self.limit_rad = limit_rad
+        self.theta_rad = theta_rad
+        self.since_s = math.nan
+
+    def update(self, t_s: float, theta_rad: float) -> float:
+        """The dwell at ``t_s`` for the heading ``theta_rad`` (unwrapped); restarts it past the limit."""
+        if self.limit_rad <= 0.0:
+            return 0.0
+        if not math.isfinite(self.since_s) or abs(theta_rad - self.theta_rad) > self.limit_rad:
+            self.theta_rad = theta_rad
+            self.since_s = t_s
+        return t_s - self.since_s
+
+
+def compass_inflation(noise: NoiseConfig, dt_s: float, dwell_s: float = 0.0) -> float:
+    """``max(1, 2 tau / dt)`` with ``tau`` the correlation time, or the time the heading has been held
+    (``dwell_s``, up to ``compass_dwell_max_s``) when that is longer (noise.py)."""
+    if not dt_s > 0.0:
+        return 1.0
+    tau = max(noise.compass_correlation_time_s, min(dwell_s, noise.compass_dwell_max_s))
+    return max(1.0, 2.0 * tau / dt_s)
+
+
+def r_update_b(noise: NoiseConfig, dt_s: float, dwell_s: float = 0.0, var_raw: float | None = None) -> float:
+    """R2 (rad^2): one reading's variance (``var_raw``; default the compass accuracy) inflated for its
+    correlation (:func:`compass_inflation`)."""
+    var = noise.compass_var_rad2 if var_raw is None else var_raw
+    return var * compass_inflation(noise, dt_s, dwell_s)

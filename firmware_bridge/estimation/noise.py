@@ -81,15 +81,24 @@ class NoiseConfig:
     #    independent reading (first-order Gauss-Markov equivalence).
     compass_std_deg: float = 3.5
     compass_correlation_time_s: float = 3.0
+    # -- ogc: the deviation stays while the heading stays: readings within this heading change of the
+    #    first one count as correlated for as long as the robot holds it (up to the max; see the docstring)
+    compass_decorrelation_deg: float = 45.0
+    compass_dwell_max_s: float = 60.0
     # -- compass in mode ogcd, whose states carry the deviation: what is left of a reading's error is the
-    #    module's own noise (the emulated CMPS03: 1 deg white, plus the 0.1 deg word), inflated for the
-    #    time over which it stays correlated (as above), plus the spread of the reading's age inside the
-    #    module (its update period: the age is uniform in [0, period]; times the yaw rate)
+    #    module's own noise (the emulated CMPS03: 1 deg white, plus the 0.1 deg word; each 10 Hz read is a
+    #    new sample), inflated for the time over which it stays correlated (as above; 0: white. A real
+    #    module's residual may be correlated, tilt or local fields: with 0.2 s the emulated ogcd's NEES on
+    #    the figure-eight fell to 1.6 (band [2.02, 4.17]), so it is 0 here; raise it if NIS B sits high).
+    #    The module updates every compass_update_period_s
+    #    on its own clock (CMPS03: 10 Hz; Rev14 scans faster): the latency state's prior is uniform in
+    #    [0, period], and it walks as the two clocks drift apart (1 ms/sqrt(s): 100 ppm is 0.1 ms/s)
     compass_residual_std_deg: float = 1.0
-    compass_residual_correlation_time_s: float = 0.2
+    compass_residual_correlation_time_s: float = 0.0
     compass_update_period_s: float = 0.1
-    # -- the deviation coefficients are random constants with a tiny random walk (a payload change
-    #    moves them; not modelled further)
+    compass_lag_rw_std_s_per_rtsec: float = 1.0e-3
+    # -- the deviation coefficients and the offset error are random constants with a tiny random walk
+    #    (a payload change moves them; not modelled further)
     compass_deviation_rw_std_rad_per_rtsec: float = 1.0e-6
     # -- a bump (update A rejected) turns the robot about a contact point up to this far from the
     #    centre: the centre moves by up to lever * heading kick (half the P2DX wheelbase: a wheel
