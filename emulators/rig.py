@@ -40,7 +40,9 @@ class RigOptions:
     """What can vary between emulated runs."""
 
     seed: int = 1
-    errors: str = "table1"  # "table1" (systematic errors drawn inside Table 1) or "none"
+    #: "table1" (systematic errors drawn inside Table 1), "paper" (the paper's robot, world.PAPER_ERRORS),
+    #: "table1-corner-K" (corner K of Table 1's box, 0..31) or "none"
+    errors: str = "table1"
     nonsystematic: bool = True  # slip and bumps
     compass_noise_deg: float = 1.0  # white noise of one reading (assumption; CMPS03 accuracy 3-4 deg)
     gyro_noise_density_deg_s_rthz: float = 0.05
@@ -54,6 +56,7 @@ class RigOptions:
     #: (None: lazy on a real clock, stepped on a SimClock, whose runs are pinned)
     gyro_lazy: bool | None = None
     systematic: SystematicErrors | None = None  # overrides `errors`
+    compass_deviation: bool = True  # False: the compass's heading-dependent deviation off (its offset stays)
     world_overrides: dict[str, Any] = field(default_factory=dict)
     encoder_packets: bool = True  # False: the controller ignores ENCODER, as AMRISim does
     robot_model: str = "p2dx"  # the robot's SYNC2 subtype, CONFIGpac and SIP units
@@ -61,18 +64,23 @@ class RigOptions:
     robot_serial: str = "FBEMU001"  # its serial number (CONFIGpac)
 
     def world_params(self) -> WorldParams:
-        if self.errors not in ("table1", "none"):
-            raise ValueError(f"errors must be 'table1' or 'none', got {self.errors!r}")
+        if self.errors not in ("table1", "none", "paper") and not self.errors.startswith("table1-corner-"):
+            raise ValueError(f"errors must be 'table1', 'none', 'paper' or 'table1-corner-K', got {self.errors!r}")
         overrides = dict(self.world_overrides)  # another model's wheelbase (the p2dx/p3dx 357 mm stays as it was)
         if abs(model_params(self.robot_model).wheelbase_m - WorldParams().nominal_wheelbase_m) > 1e-3:
             overrides.setdefault("nominal_wheelbase_m", model_params(self.robot_model).wheelbase_m)
-        if self.errors == "table1":
-            params = WorldParams.paper(self.seed, **overrides)
-        else:
+        if self.errors == "none":
             params = WorldParams(seed=self.seed, **overrides)
+        else:  # table1, paper, table1-corner-K (WorldParams.paper checks K)
+            params = WorldParams.paper(self.seed, errors=self.errors, **overrides)
         changes: dict[str, Any] = {}
         if self.systematic is not None:
             changes["systematic"] = self.systematic
+        if not self.compass_deviation:
+            from dataclasses import replace
+
+            changes["systematic"] = replace(changes.get("systematic", params.systematic), compass_deviation_amp_deg=0.0,
+                                            compass_deviation2_amp_deg=0.0)
         if not self.nonsystematic:
             changes["nonsystematic"] = NonSystematicErrors()
         if changes:

@@ -52,6 +52,8 @@ from firmware_bridge.runtime.clock import Clock, TimerHandle
 
 __all__ = [
     "TABLE1_RANGES",
+    "TABLE1_PAPER_KEYS",
+    "PAPER_ERRORS",
     "SystematicErrors",
     "NonSystematicErrors",
     "GyroErrorParams",
@@ -73,6 +75,28 @@ TABLE1_RANGES: dict[str, tuple[float, float]] = {
     "compass_deviation_amp_deg": (0.0, 3.0),  # assumption, not in the paper
     "compass_deviation_phase_deg": (0.0, 360.0),  # assumption, not in the paper
 }
+#: the five of Table 1's parameters (in TABLE1_RANGES order) whose 2^5 = 32 corners ``SystematicErrors.corner`` takes
+TABLE1_PAPER_KEYS = ("eps_left", "eps_right", "wheelbase_error_m", "gyro_scale_error", "gyro_bias_rad_s")
+
+#: The paper's own robot: the values inside Table 1 that its experiment implies (docs/paper-experiment.md).
+#: Its odometry ended 43.6 cm off, estimate - truth = (24.4, -36.1) cm, on the counter-clockwise rectangle
+#: driven on odometry, so the robot truly ended at (-24.4, +36.1) cm: the differential encoder scale and the
+#: wheelbase fit that (an exact kinematic replay of the odometry-perfect rectangle, grid over Table 1)
+#: only in one corner of the box: left scale at its low end, right scale and wheelbase error at their high
+#: ends (-23.3, +36.5 cm, 1.2 cm from the target). The gyro scale error is the one og's final error
+#: (8.7, -12.4) cm points to (a grid of full-stack runs over Table 1's range); the bias is the middle of
+#: its range: the standstill null calibration removes it before the run, whatever it is.
+PAPER_ERRORS: dict[str, float] = {
+    "eps_left": -0.0037,
+    "eps_right": 0.0010,
+    "wheelbase_error_m": 0.009,
+    "gyro_scale_error": 0.0078,
+    "gyro_bias_rad_s": 0.0017,
+}
+# (the gyro grid, 3 seeds each, og's final error estimate - truth: eps_g 0 -> (-0.3, +1.9) cm, 0.004 ->
+# (+1.9, -2.4), 0.0078 -> (+4.1, -6.7); a negative scale error (the other reading of the printed ratio)
+# turns it the other way, (-4.7, +11.5) at -0.0078: only the top of Table 1's range points where the paper's
+# does, and even there our og ends about half as far off as the paper's; see docs/paper-experiment.md)
 
 
 @dataclass(frozen=True, slots=True)
@@ -103,6 +127,24 @@ class SystematicErrors:
     def none(cls) -> SystematicErrors:
         """An ideal robot."""
         return cls()
+
+    @classmethod
+    def paper(cls, rng: np.random.Generator) -> SystematicErrors:
+        """The paper's robot (:data:`PAPER_ERRORS`); the compass's errors drawn as :meth:`draw` draws them."""
+        from dataclasses import replace
+
+        return replace(cls.draw(rng), **PAPER_ERRORS)
+
+    @classmethod
+    def corner(cls, index: int, rng: np.random.Generator) -> SystematicErrors:
+        """Corner ``index`` (0..31) of Table 1's box: bit k of ``index`` puts parameter k of
+        :data:`TABLE1_PAPER_KEYS` at its high end (else its low end); the compass's errors drawn as :meth:`draw` draws them."""
+        from dataclasses import replace
+
+        if not (isinstance(index, int) and 0 <= index < 2 ** len(TABLE1_PAPER_KEYS)):
+            raise ValueError(f"corner index must be 0..{2 ** len(TABLE1_PAPER_KEYS) - 1}, got {index!r}")
+        values = {key: TABLE1_RANGES[key][(index >> k) & 1] for k, key in enumerate(TABLE1_PAPER_KEYS)}
+        return replace(cls.draw(rng), **values)
 
     @classmethod
     def draw(cls, rng: np.random.Generator) -> SystematicErrors:
@@ -180,10 +222,19 @@ class WorldParams:
             raise ValueError(f"truth_record_period_s must be > 0, got {self.truth_record_period_s!r}")
 
     @classmethod
-    def paper(cls, seed: int = 0, **overrides: object) -> WorldParams:
-        """Systematic errors drawn inside Table 1 from ``seed``, typical slip and bumps."""
+    def paper(cls, seed: int = 0, *, errors: str = "table1", **overrides: object) -> WorldParams:
+        """Systematic errors from ``seed``, typical slip and bumps: ``errors`` "table1" draws them inside
+        Table 1, "paper" takes the paper's robot (:data:`PAPER_ERRORS`), "table1-corner-K" corner K."""
         rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(0,)))
-        values: dict[str, object] = {"systematic": SystematicErrors.draw(rng),
+        if errors == "table1":
+            systematic = SystematicErrors.draw(rng)
+        elif errors == "paper":
+            systematic = SystematicErrors.paper(rng)
+        elif errors.startswith("table1-corner-") and errors[len("table1-corner-"):].isdigit():
+            systematic = SystematicErrors.corner(int(errors[len("table1-corner-"):]), rng)
+        else:
+            raise ValueError(f"errors must be 'table1', 'paper' or 'table1-corner-K', got {errors!r}")
+        values: dict[str, object] = {"systematic": systematic,
                                      "nonsystematic": NonSystematicErrors.typical(), "seed": seed}
         values.update(overrides)
         return cls(**values)  # type: ignore[arg-type]

@@ -83,8 +83,11 @@ def build_parser() -> argparse.ArgumentParser:
                    help="seed of the first run: its systematic errors, noise (and random route)")
     s.add_argument("--modes", type=A.modes, default=list(MODES), metavar="M,M",
                    help="comma-separated subset of " + ",".join(MODES))
-    s.add_argument("--errors", choices=["table1", "none"], default="table1",
-                   help="systematic errors drawn inside the paper's Table 1 ranges, or none")
+    s.add_argument("--errors", choices=["table1", "none", "paper", "table1-corners"], default="table1",
+                   help="systematic errors: drawn inside the paper's Table 1 ranges, none, the paper's robot, "
+                        "or the 32 corners of Table 1's box (one run each)")
+    s.add_argument("--no-compass-deviation", action="store_true",
+                   help="the emulated compass without its heading-dependent deviation")
     s.add_argument("--no-slip", action="store_true", help="no wheel slip and no bumps")
     s.add_argument("--compass-noise-deg", type=A.number(0, 180), default=1.0, metavar="D",
                    help="white noise of one compass reading, degrees >= 0 (default 1)")

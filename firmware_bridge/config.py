@@ -212,7 +212,7 @@ class EmulationConfig:
     route: str = field(default="rectangle", metadata=_opt(_choice(*ROUTES)))
     laps: int = field(default=1, metadata=_opt(_range(1, 10000)))
     seed: int = 1
-    errors: str = field(default="table1", metadata=_opt(_choice("table1", "none")))
+    errors: str = field(default="table1", metadata=_opt(_choice("table1", "none", "paper")))
     encoder_packets: bool = True  # false: the emulated controller ignores ENCODER, as AMRISim does
     robot_model: str = "p2dx"  # SYNC2 subtype, CONFIGpac and SIP units of this model
     robot_name: str = "FakeP2"  # the emulated robot's name (SYNC2 reply, CONFIGpac)

@@ -36,6 +36,7 @@ from firmware_bridge.runtime.simulate import RunResult, RunSpec, chi2_mean_bound
 pytestmark = pytest.mark.slow
 
 N_RUNS = 50
+SEED0 = 401  # the seeds of every route campaign (tests/test_route_consistency.py, benchmarks/route_consistency.py)
 B_NOMINAL_M = 0.357
 PARAMS = ("eps_r", "eps_l", "b_m", "eps_g", "bias_g_rad_s")
 PARAM_ROWS = [3, 4, 5, 7, 8]
@@ -70,7 +71,7 @@ def _run_one(seed: int) -> tuple[RunResult, dict[str, tuple[list[float], list[li
 
 @pytest.fixture(scope="module")
 def campaign() -> dict[str, Any]:
-    seeds = list(range(1, N_RUNS + 1))
+    seeds = list(range(SEED0, SEED0 + N_RUNS))
     with ProcessPoolExecutor(max_workers=2, mp_context=multiprocessing.get_context("fork")) as pool:
         out = list(pool.map(_run_one, seeds))
     results = [r for r, _ in out]

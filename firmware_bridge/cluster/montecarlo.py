@@ -25,7 +25,7 @@ __all__ = ["SimTask", "run_sim_task", "record_of", "result_of", "simulate_rows",
 
 #: the RunSpec fields a task carries besides the seed and the config
 RUN_OPTIONS = ("route", "modes", "laps", "errors", "nonsystematic", "compass_noise_deg",
-               "gyro_noise_density_deg_s_rthz")
+               "gyro_noise_density_deg_s_rthz", "compass_deviation")
 
 
 def config_to_plain(cfg: BridgeConfig) -> dict[str, Any]:

@@ -66,8 +66,9 @@ class RunSpec:
     seed: int = 1
     modes: tuple[str, ...] = MODES
     laps: int = 1
-    errors: str = "table1"
+    errors: str = "table1"  # table1 | none | paper | table1-corner-K (emulators.rig.RigOptions)
     nonsystematic: bool = True
+    compass_deviation: bool = True  # False: the emulated compass without its heading-dependent deviation
     compass_noise_deg: float = 1.0
     gyro_noise_density_deg_s_rthz: float = 0.05  # the emulated gyro's white rate noise (issue 16: tune's truth)
     capture_path: str | None = None
@@ -105,6 +106,7 @@ def simulate_run(spec: RunSpec, *, on_record: Callable[[dict[str, Any]], None] |
     clock = SimClock()
     rig = plugin.build_rig(clock, plugin.RigOptions(seed=spec.seed, errors=spec.errors,
                                                     nonsystematic=spec.nonsystematic,
+                                                    compass_deviation=spec.compass_deviation,
                                                     compass_noise_deg=spec.compass_noise_deg,
                                                     gyro_noise_density_deg_s_rthz=spec.gyro_noise_density_deg_s_rthz,
                                                     robot_name=cfg.emulation.robot_name,
@@ -135,6 +137,9 @@ def simulate_run(spec: RunSpec, *, on_record: Callable[[dict[str, Any]], None] |
                             capture=capture, calibration=calibration)
     if on_station is not None:  # e.g. the ROS sinks subscribe to the samples (issue 15)
         on_station(station)
+    compass_track: list[tuple[float, float]] = []  # (t, heading) of every reading, for the plots
+    if spec.keep_trajectories and station.compass_feed is not None:
+        station.compass_feed.add_listener(lambda c: compass_track.append((c.t_s, c.heading_rad)))
     try:
         station.start_simulated(capture=capture)
         mission = route_mission(spec.route, laps=spec.laps, seed=spec.seed)  # seed: the random route
@@ -200,6 +205,8 @@ def simulate_run(spec: RunSpec, *, on_record: Callable[[dict[str, Any]], None] |
             trajectories[mode] = np.column_stack([t, x, y, th])
     if spec.keep_trajectories:
         trajectories["truth"] = truth[:, :4]
+        if compass_track:
+            trajectories["compass"] = np.array(compass_track)  # (t, theta_C) of each reading
     return RunResult(spec, float(clock.now()), truth_cal, metrics, trajectories, counts)
 
 
@@ -247,13 +254,21 @@ def summarize(results: Sequence[RunResult]) -> dict[str, Any]:
     lo, hi = chi2_mean_bounds(3, n)
     modes: dict[str, Any] = {}
     for mode in spec.modes:
-        ms = [r.metrics[mode] for r in results if mode in r.metrics]
+        rs = [r for r in results if mode in r.metrics]
+        ms = [r.metrics[mode] for r in rs]
         fe = [m["final_error_m"] for m in ms]
         hr = [m["heading_rmse_deg"] for m in ms]
         nees = [m["nees"] for m in ms]
         nees_mid = [m.get("nees_mid", math.nan) for m in ms]
+        finite = [i for i, v in enumerate(fe) if math.isfinite(v)]
+        worst = max(finite, key=lambda i: fe[i]) if finite else None
         entry: dict[str, Any] = {
-            "final_error_m": {"median": _pct(fe, 50), "p90": _pct(fe, 90), "mean": float(np.nanmean(fe))},
+            "final_error_m": {"median": _pct(fe, 50), "p90": _pct(fe, 90), "mean": float(np.nanmean(fe)),
+                              "rms": float(np.sqrt(np.nanmean(np.square(fe)))),
+                              "max": fe[worst] if worst is not None else math.nan,
+                              # the run that ended worst (with --errors table1-corners: which corner)
+                              "worst": None if worst is None else {"seed": rs[worst].spec.seed,
+                                                                   "errors": rs[worst].spec.errors}},
             "heading_rmse_deg": {"median": _pct(hr, 50), "p90": _pct(hr, 90)},
             "nees": {"mean": float(np.mean(nees)), "bounds": [lo, hi],
                      "inside": bool(lo <= float(np.mean(nees)) <= hi),
@@ -276,5 +291,5 @@ def summarize(results: Sequence[RunResult]) -> dict[str, Any]:
                 "normalized_rms": float(np.sqrt(np.mean((err / np.where(sig > 0, sig, np.nan)) ** 2))),
             }
         modes[mode] = entry
-    return {"route": spec.route, "runs": n, "seeds": [r.spec.seed for r in results],
+    return {"route": spec.route, "runs": n, "errors": spec.errors, "seeds": [r.spec.seed for r in results],
             "sim_time_s": float(np.mean([r.sim_time_s for r in results])), "modes": modes}

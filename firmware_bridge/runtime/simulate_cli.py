@@ -31,14 +31,35 @@ def _emulated(cfg: BridgeConfig, gyro_source: str | None) -> BridgeConfig:
                        compass=dataclasses.replace(cfg.compass, transport="emu:i2c"), gyro=gyro)
 
 
+#: the corners of Table 1's box (emulators.world.SystematicErrors.corner): bit k of the corner's number
+#: puts parameter k (emulators.world.TABLE1_PAPER_KEYS order) at its high end
+N_CORNERS = 32
+CORNER_PARAMS = ("eps_l", "eps_r", "b_m", "eps_g", "bias_g")
+
+
+def corner_label(errors: str | None) -> str:
+    """``table1-corner-6`` -> ``corner 6 (high: eps_r, b_m)``."""
+    if not errors or not errors.startswith("table1-corner-"):
+        return str(errors)
+    k = int(errors.rsplit("-", 1)[1])
+    high = [name for bit, name in enumerate(CORNER_PARAMS) if (k >> bit) & 1]
+    return f"corner {k} (high: {', '.join(high) or 'none'}; the others low)"
+
+
 def format_summary(summary: dict[str, Any]) -> str:
-    lines = [f"route {summary['route']}, {summary['runs']} run(s), {summary['sim_time_s']:.1f} s simulated each",
+    lines = [f"route {summary['route']}, {summary['runs']} run(s), {summary['sim_time_s']:.1f} s simulated each"
+             + (f", errors {summary['errors']}" if summary.get("errors", "table1") != "table1" else ""),
              f"{'mode':9} {'final err median':>17} {'p90':>8} {'heading RMSE med':>17} {'p90':>7} "
              f"{'NEES mean':>10} {'95% band':>15}"]
     for mode, m in summary["modes"].items():
         fe, hr, ne = m["final_error_m"], m["heading_rmse_deg"], m["nees"]
         lines.append(f"{mode:9} {fe['median'] * 100:14.1f} cm {fe['p90'] * 100:5.1f} cm {hr['median']:13.2f} deg "
                      f"{hr['p90']:5.2f} {ne['mean']:10.2f}   [{ne['bounds'][0]:.2f}, {ne['bounds'][1]:.2f}]")
+    if summary.get("errors") == "table1-corners":
+        lines.append("worst corner per mode (final position error):")
+        for mode, m in summary["modes"].items():
+            w = m["final_error_m"].get("worst") or {}
+            lines.append(f"  {mode:9} {m['final_error_m']['max'] * 100:6.1f} cm  at {corner_label(w.get('errors'))}")
     for mode in ("og", "ogc", "ogcd"):
         cal = summary["modes"].get(mode, {}).get("calibration")
         if not cal:
@@ -114,12 +135,16 @@ def simulate_command(args: Any, cfg: BridgeConfig) -> int:
 
     cfg = _emulated(cfg, args.gyro_source)
     laps = args.laps if args.laps is not None else 1
-    specs = [RunSpec(route=args.route, seed=args.seed + i, modes=tuple(args.modes), laps=laps,
-                     errors=args.errors, nonsystematic=not args.no_slip, compass_noise_deg=args.compass_noise_deg,
+    corners = args.errors == "table1-corners"  # one run per corner of Table 1's box, all on one seed
+    n_runs = N_CORNERS if corners else args.runs
+    specs = [RunSpec(route=args.route, seed=args.seed if corners else args.seed + i, modes=tuple(args.modes),
+                     laps=laps, errors=f"table1-corner-{i}" if corners else args.errors,
+                     nonsystematic=not args.no_slip, compass_noise_deg=args.compass_noise_deg,
+                     compass_deviation=not getattr(args, "no_compass_deviation", False),
                      gyro_noise_density_deg_s_rthz=getattr(args, "gyro_noise_deg_s_rthz", 0.05),
                      config=cfg, capture_path=args.capture if i == 0 else None,
                      keep_trajectories=bool(args.plot or args.out) and i == 0)
-             for i in range(args.runs)]
+             for i in range(n_runs)]
     plain = config_to_plain(cfg)
     if plain["calibration"]["file"]:  # opened by the workers, whose folder is not this one
         plain["calibration"]["file"] = os.path.abspath(plain["calibration"]["file"])
@@ -156,6 +181,8 @@ def simulate_command(args: Any, cfg: BridgeConfig) -> int:
         _write_run(out_dir, first, first_records)
         with atomic_write(out_dir / "summary.json", encoding="utf-8") as fh:
             json.dump(json_safe(summary), fh, indent=2, allow_nan=False)
+    if corners:
+        summary["errors"] = "table1-corners"
     if args.plot and first is not None:
         from firmware_bridge.plotting import plot_run
 
