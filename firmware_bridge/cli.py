@@ -10,6 +10,8 @@ Commands (``firmware-bridge COMMAND --help`` for each):
     emulate    serve an emulated device on TCP or a pseudo-terminal (as MobileSim does)
     capture    inspect a capture, export it as a decoded sensor CSV
     config     check a config file, print the commented example
+    calibrate  calibrate a device on the robot (compass: the CMPS03's four-point procedure)
+    calibrate  calibrate a device on the robot: the compass's four-point procedure
     bench      the performance figures with their baselines, measured here
 
 Exit codes: 0 success, 1 runtime failure, 2 bad usage, bad config or bad input file.
@@ -176,6 +178,18 @@ def build_parser() -> argparse.ArgumentParser:
     cc = cfsub.add_parser("check", help="validate FILE, transport URLs included (exit 2 naming the key and file)")
     cc.add_argument("file", help="the TOML config file")
     cfsub.add_parser("example", help="print the commented example config")
+
+    ca = sub.add_parser("calibrate", help="calibrate a device on the robot (the CMPS03's four-point procedure)")
+    casub = ca.add_subparsers(dest="calibrate_command", required=True, metavar="DEVICE")
+    cc2 = casub.add_parser("compass", help="drive the robot through the CMPS03's four-point calibration; report the "
+                                           "residual deviation before and after")
+    cc2.add_argument("--config", metavar="FILE",
+                     help="TOML config (default: the built-in example, all devices emulated)")
+    cc2.add_argument("--start-bearing-deg", type=A.number(0, 360), default=0.0, metavar="D",
+                     help="the robot's magnetic bearing at the start (needle compass), 0..360; default 0: facing north")
+    cc2.add_argument("--headings", type=A.integer(5, 72), default=16, metavar="N",
+                     help="stops of each residual sweep over a full turn, 5..72 (default 16)")
+    cc2.add_argument("--json", action="store_true", help="the report as JSON on stdout")
 
     b = sub.add_parser("bench", help="measure the performance figures against their baselines")
     b.add_argument("--quick", action="store_true", help="shorter runs (noisier figures)")
@@ -406,6 +420,10 @@ def _dispatch(args: argparse.Namespace) -> int:
         from firmware_bridge.tuning.tune_cli import tune_command
 
         return tune_command(args, _load_config(args.config))
+    if args.command == "calibrate":
+        from firmware_bridge.runtime.calibrate_cli import calibrate_command
+
+        return calibrate_command(args, _load_config(args.config))
     if args.command == "bench":
         from firmware_bridge.bench import bench_command
 
