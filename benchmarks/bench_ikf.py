@@ -103,8 +103,8 @@ class _FilterPyIKF:
         h2 = model.h_update_b().reshape(1, 9)
         y = wrap_pi(self.nav.theta_rad - compass_rad)
         var = model.ogc_compass_var(noise, self._m2, self.nav.theta_rad, 0.0, math.radians(cfg.compass_offset_deg),
-                                    cfg.compass_offset_captured)
-        r = model.r_update_b(noise, dt_s, self._dwell.update(t_s, self.nav.theta_rad), var)
+                                    cfg.compass_offset_captured, inc.dpsi_rad / dt_s)
+        r = model.r_update_b(noise, dt_s, self._dwell.update(self.nav.theta_rad, dt_s), var)
         if y * y / (kf.P[2, 2] + var) <= cfg.gate_b_chi2:
             kf.update(np.array([[y]]), R=np.array([[r]]), H=h2)
             self._feedback()

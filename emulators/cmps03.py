@@ -11,8 +11,10 @@ Behaviour (devices.md 1.2-1.4):
   as in a 16-byte file, so a 17-byte read from 0 ends with register 0 again.
 * Registers 12..14 read 0; register 15 reads 0 until written, then the last
   command byte (one user saw 0 then 255 after writing 255).
-* The bearing is sampled at ``update_period_s`` on the clock (not on every read);
-  without a clock it is sampled at the start of each transaction.
+* The bearing is sampled at ``update_period_s`` on the clock (not on every read),
+  from ``first_sample_s`` (the module's own clock: its phase against the host's polls
+  decides how old a reading is); without a clock it is sampled at the start of each
+  transaction.
 * Error model, off unless configured: ``measured = true + offset_deg +
   deviation_amp_deg * sin(true + deviation_phase_deg) + deviation2_amp_deg *
   sin(2 true + deviation2_phase_deg) + N(0, noise_deg) + disturbance``.
@@ -79,7 +81,7 @@ class Cmps03Emulator(I2cDevice):
                  deviation_amp_deg: float = 0.0, deviation_phase_deg: float = 0.0, offset_deg: float = 0.0,
                  deviation2_amp_deg: float = 0.0, deviation2_phase_deg: float = 0.0,
                  disturbance_zones: Sequence[Callable[[Position | None], float]] = (), seed: int = 0,
-                 position: Callable[[], Position] | None = None) -> None:
+                 position: Callable[[], Position] | None = None, first_sample_s: float | None = None) -> None:
         super().__init__()
         if update_period_s <= 0:
             raise ValueError(f"update_period_s must be > 0, got {update_period_s!r}")
@@ -120,7 +122,8 @@ class Cmps03Emulator(I2cDevice):
         self._timer = None
         self._sample()
         if clock is not None:
-            self._timer = clock.call_every(update_period_s, self._sample)
+            # the module updates on its own clock: first_sample_s (absolute) sets its phase against the host's
+            self._timer = clock.call_every(update_period_s, self._sample, first_s=first_sample_s)
 
     # -- the model -----------------------------------------------------------------
     @property

@@ -19,6 +19,8 @@ import uuid
 from dataclasses import dataclass, field
 from typing import Any
 
+import numpy as np
+
 from emulators.ads1115 import Ads1115Emulator
 from emulators.can_adc_node import CanAdcNode
 from emulators.cmps03 import Cmps03Emulator
@@ -157,7 +159,11 @@ class EmulatedRig:
                                   lazy=lazy, rate_at=self._gyro_input.at)
         # the world's compass errors live in the module (so its four-point calibration can act on them)
         s = self.world.params.systematic
+        # the module's 10 Hz update runs on its own clock: a seeded phase against the host's 10 Hz polls
+        # (in phase, every reading would be fresh; on a robot its age is anywhere in [0, 100 ms))
+        phase_s = 0.1 * float(np.random.default_rng(np.random.SeedSequence(o.seed, spawn_key=(7,))).random())
         self.compass = Cmps03Emulator(self.world.true_bearing_deg, clock=clock, noise_deg=o.compass_noise_deg,
+                                      first_sample_s=clock.now() + phase_s,
                                       seed=o.seed * 7919 + 2, offset_deg=s.compass_offset_deg,
                                       deviation_amp_deg=s.compass_deviation_amp_deg,
                                       deviation_phase_deg=s.compass_deviation_phase_deg,

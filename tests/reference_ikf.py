@@ -41,8 +41,13 @@ documents (model.py, ikf.py), each re-written here:
   odometry heading;
 * a rejected update A: the heading follows the gyro over the interval (theta -= y)
   and its variance grows by the gyro increment's;
-* the compass: R2 inflated by max(1, 2 tau / dt) (correlated error), the gate on one
-  reading's raw variance (P22 + sigma_C^2), and the note's way back from "failed":
+* the compass (ogc): one reading's variance var_C is the module's residual noise plus the
+  deviation ogc does not estimate and the rotation since the module's sample
+  (``_ogc_compass_var``, from docs/compass-deviation.md's model of the reading, not
+  from model.py); R2 = var_C max(1, 2 tau / dt) with tau the correlation time, or the
+  time spent at the present heading over all visits when that is longer (``_dwell``,
+  up to compass_dwell_max_s: the deviation comes back with the heading); the gate on
+  one reading's raw variance (P22 + var_C), and the note's way back from "failed":
   ``compass_recover_consistent_n`` innovations in a row that agree with the previous
   one within sqrt(gate) * sqrt(2) * sigma_C, then the heading is reset to the compass.
 """
@@ -88,7 +93,10 @@ class ReferenceIKF:
         self.prev_y = None
         # ogc's compass noise: the deviation it does not estimate, correlated while the heading is held
         self.theta_ref = theta
-        self.dwell_theta, self.dwell_since = theta, None
+        lim = math.radians(noise.compass_decorrelation_deg)
+        self.dwell_fine = lim / 9.0  # the time at each heading, in bins a ninth of the decorrelation angle
+        self.dwell_bins = [0.0] * (max(9, math.ceil(2 * math.pi / self.dwell_fine - 1e-9)) if lim > 0 else 1)
+        self.rotation = 0.0  # this step's rotation (the gyro's, else odometry's): the reading is older than the tick
 
     # -- one step of the main system, and its linearisation --------------------------------------
     def _propagate(self, dt: float, d_left: float, d_right: float, dpsi_meas: float | None):
@@ -106,6 +114,7 @@ class ReferenceIKF:
         n.y_m += ds * s
         n.theta_rad += dth
         n.theta_gyro_rad += dpsi if gyro else dth_o
+        self.rotation = dpsi if gyro else dth_o
 
         # first-order errors over the state (d_) and over the noise inputs (n_: right wheel, left wheel, gyro)
         d_sr, d_sl = sr * _e(3), sl * _e(4)
@@ -198,15 +207,17 @@ class ReferenceIKF:
             out["B"] = "skipped" if compass is None else self._compass(t, dt, compass)
         return out
 
-    def _ogc_compass_var(self, compass):
-        """One reading's variance in ogc: the residual noise plus the deviation it does not estimate.
+    def _ogc_compass_var(self, dt):
+        """One reading's variance in ogc: the residual noise, the deviation it does not estimate, the timing.
 
         The reading is theta_C = o - (psi + a + h(psi)) at the bearing psi, h(psi) = B sin psi + C cos psi
         + D sin 2psi + E cos 2psi; with the offset captured at the start heading (o = psi0 + a + h(psi0))
         its error is a + h(psi) - h(psi0), psi = psi0 - (theta - theta_ref), psi0 = o (the filter takes
         the coefficients as zero-mean with the config's prior second moments, so its variance is
         E[a^2] + sum_k E[c_k^2] (phi_k(psi) - phi_k(psi0))^2); a configured offset: psi0 = o, the
-        reference terms drop (phi_k(psi0) = 0).
+        reference terms drop (phi_k(psi0) = 0). The module's sample is older than the tick by a time
+        uniform in [0, T] (T its update period; the reading taken as read at the tick): at the rate w of
+        this step the heading moved by w times that, mean w T/2, variance w^2 T^2/12.
         """
         cfg = self.cfg
         o = math.radians(cfg.compass_offset_deg)
@@ -219,25 +230,28 @@ class ReferenceIKF:
             return (math.sin(b), math.cos(b), math.sin(2 * b), math.cos(2 * b))
 
         phi0 = phi(o) if captured else (0.0, 0.0, 0.0, 0.0)
+        w, period = self.rotation / dt, cfg.noise.compass_update_period_s
         return (math.radians(cfg.noise.compass_residual_std_deg) ** 2 + m2[0]
-                + sum(m * (p - p0) ** 2 for m, p, p0 in zip(m2[1:], phi(psi), phi0)))
+                + sum(m * (p - p0) ** 2 for m, p, p0 in zip(m2[1:], phi(psi), phi0))
+                + (w * period / 2) ** 2 + w * w * period * period / 12)
 
-    def _dwell(self, t):
-        """How long the heading has stayed within compass_decorrelation_deg of where the dwell began."""
-        limit = math.radians(self.cfg.noise.compass_decorrelation_deg)
-        if limit <= 0.0:
+    def _dwell(self, dt):
+        """The time spent at the present heading over all visits: the reading's dt added to its heading's
+        bin, summed over the nine bins centred on it (a window of compass_decorrelation_deg)."""
+        if self.dwell_fine <= 0.0:
             return 0.0
-        if self.dwell_since is None or abs(self.nav.theta_rad - self.dwell_theta) > limit:
-            self.dwell_theta, self.dwell_since = self.nav.theta_rad, t
-        return t - self.dwell_since
+        bins = self.dwell_bins
+        k = int((self.nav.theta_rad % (2 * math.pi)) // self.dwell_fine) % len(bins)
+        bins[k] += dt
+        return sum(bins[(k + j) % len(bins)] for j in range(-4, 5))
 
     def _compass(self, t, dt, compass):
         cfg, noise = self.cfg, self.cfg.noise
         sigma = math.radians(noise.compass_std_deg)
         H = _e(2)
-        var = self._ogc_compass_var(compass)
+        var = self._ogc_compass_var(dt)
         R = var * max(1.0, 2.0 * max(noise.compass_correlation_time_s,
-                                     min(self._dwell(t), noise.compass_dwell_max_s)) / dt)
+                                     min(self._dwell(dt), noise.compass_dwell_max_s)) / dt)
         S, y = self._innovation(H, R, _wrap(self.nav.theta_rad - compass))
         if y * y / (self.P[2, 2] + var) <= cfg.gate_b_chi2:
             self._apply(H, R, S, y)

@@ -71,6 +71,7 @@ import numpy as np
 
 from firmware_bridge.angles import wrap_pi
 
+from . import model
 from .calibration import Calibration
 from .ikf import MODE_BLOCKS, FilterConfig, initial_covariance
 from .model import PARAM_ROWS
@@ -199,8 +200,6 @@ class BatchedIKF:
         # second moments, the start heading, and per filter the heading held since when
         self._theta_ref = float(pose[2])
         self._deviation_m2 = config.deviation_second_moments()
-        self._dwell_theta = np.full(n, float(pose[2]))
-        self._dwell_since = np.full(n, math.nan)
         self.t_s = 0.0
         self._qdt_dt_s = math.nan
         self._qdt: list = [0.0] * 5
@@ -217,6 +216,7 @@ class BatchedIKF:
             self._residual_var: float | np.ndarray = nz.compass_residual_var_rad2
             self._decorrelation_rad: float | np.ndarray = math.radians(nz.compass_decorrelation_deg)
             self._dwell_max_s: float | np.ndarray = nz.compass_dwell_max_s
+            self._update_period_s: float | np.ndarray = nz.compass_update_period_s
         else:
             def col(fn) -> np.ndarray:
                 return np.array([fn(nz) for nz in noises], dtype=float)
@@ -230,6 +230,16 @@ class BatchedIKF:
             self._residual_var = col(lambda nz: nz.compass_residual_var_rad2)
             self._decorrelation_rad = col(lambda nz: math.radians(nz.compass_decorrelation_deg))
             self._dwell_max_s = col(lambda nz: nz.compass_dwell_max_s)
+            self._update_period_s = col(lambda nz: nz.compass_update_period_s)
+        # the time at each heading bin (model.HeadingDwell's histogram, one column per filter; a filter's
+        # bins are compass_decorrelation_deg / WINDOW wide, so their number may differ per filter)
+        limits = np.broadcast_to(np.asarray(self._decorrelation_rad, dtype=float), (n,))
+        dwells = [model.HeadingDwell(float(v)) for v in limits]
+        self._dwell_live = limits > 0.0
+        self._dwell_on = bool(self._dwell_live.any())
+        self._dwell_nbins = np.array([len(d.bins) for d in dwells], dtype=np.intp)
+        self._dwell_fine_rad = np.where(self._dwell_live, limits / model.HeadingDwell.WINDOW, 1.0)
+        self._dwell = np.zeros((int(self._dwell_nbins.max()), n))
         self._no = np.zeros(n, dtype=bool)  # read-only masks
         self._yes = np.ones(n, dtype=bool)
         nan = np.full(n, math.nan)
@@ -460,9 +470,10 @@ class BatchedIKF:
 
     # -- the step ---------------------------------------------------------------------------------
     def step(self, dt_s: float, d_left_m, d_right_m, dpsi_rad=None, compass_rad=None, *,
-             t_s: float | None = None, compass_bearing_deg=None) -> tuple[np.ndarray, np.ndarray]:
+             t_s: float | None = None, compass_bearing_deg=None, compass_t_s=None) -> tuple[np.ndarray, np.ndarray]:
         """Advance all filters; NaN in ``dpsi_rad``/``compass_rad`` means missing; ``compass_bearing_deg``
-        (the readings' bearings) gives the compass offset as IndirectKalmanFilter takes it (else the config's).
+        (the readings' bearings) gives the compass offset as IndirectKalmanFilter takes it (else the config's),
+        ``compass_t_s`` (their read times) the reading's age in ogc's compass noise (else read at the tick).
 
         Returns the per-filter outcome codes of update A and update B (see UPDATE_CODES).
         """
@@ -613,7 +624,9 @@ class BatchedIKF:
                 u2 -= c1 * c1[2]  # row 2 of the once-updated P
             if v_rejected is not None:
                 u2[2] += v_rejected
-            c2, reset = self._compass(compass_rad, u2, dt_s, code_b, compass_bearing_deg)
+            rate = (dpsi if all_gyro else np.where(gyro, dpsi, dth_o)) / dt_s  # the heading's rate this step
+            age_s = 0.0 if compass_t_s is None else np.nan_to_num(self.t_s - _as_vector(compass_t_s, n))
+            c2, reset = self._compass(compass_rad, u2, dt_s, code_b, compass_bearing_deg, rate, age_s)
             if c2 is not None:
                 downdates.append(c2)
         if downdates:
@@ -629,7 +642,7 @@ class BatchedIKF:
 
     # -- the bridge's entry point: the step plus what was not observed (unobserved.py) ------------
     def step_accounted(self, t_s: float, dt_s: float, d_left_m, d_right_m, dpsi_rad=None, compass_rad=None, *,
-                       gap_s: float = 0.0, compass_bearing_deg=None) -> tuple[np.ndarray, np.ndarray]:
+                       gap_s: float = 0.0, compass_bearing_deg=None, compass_t_s=None) -> tuple[np.ndarray, np.ndarray]:
         """:meth:`step` plus the covariance of what was not observed, as
         :meth:`IndirectKalmanFilter.step_accounted` adds it for each filter (:mod:`.unobserved`)::
 
@@ -641,7 +654,7 @@ class BatchedIKF:
             update A applied                      the run ends
 
         ``gap_s`` is the bridge's (one for all filters: they share the increments); ``compass_bearing_deg``
-        as for :meth:`step`.
+        and ``compass_t_s`` as for :meth:`step`.
         """
         if not (gap_s >= 0.0 and math.isfinite(gap_s)):
             raise ValueError(f"gap_s must be a finite number >= 0, got {gap_s!r}")
@@ -650,7 +663,7 @@ class BatchedIKF:
             a = np.abs(self._last_yaw_rate_rad_s) * gap_s
             self._inflate_diag(d * d, a * a)
         code_a, code_b = self.step(dt_s, d_left_m, d_right_m, dpsi_rad, compass_rad, t_s=t_s,
-                                   compass_bearing_deg=compass_bearing_deg)
+                                   compass_bearing_deg=compass_bearing_deg, compass_t_s=compass_t_s)
         if self.config.update_a_on:
             rejected = code_a == _REJECTED
             if rejected.any():
@@ -713,8 +726,9 @@ class BatchedIKF:
         self._pk[_K88] = variance_rad2_s2
         self.bias_g_rad_s[:] = float(bias_rad_s)
 
-    def _ogc_compass_var(self, comp: np.ndarray, bearing_deg) -> np.ndarray:
-        """IndirectKalmanFilter._ogc_compass_var for every filter (deviation.noise_variance)."""
+    def _ogc_compass_var(self, comp: np.ndarray, bearing_deg, rate: np.ndarray, age_s) -> np.ndarray:
+        """model.ogc_compass_var for every filter: the deviation it does not estimate at each one's heading,
+        plus the rotation since the reading (``age_s`` = t - t_read, 0 when the read time is not given)."""
         cfg = self.config
         if bearing_deg is None:
             psi0 = np.full(self.n, math.radians(cfg.compass_offset_deg))
@@ -729,10 +743,12 @@ class BatchedIKF:
             arg = psi if k < 2 else 2.0 * psi
             d = f(arg) - (f(psi0 if k < 2 else 2.0 * psi0) if captured else 0.0)
             var = var + m * d * d
-        return var
+        period = self._update_period_s
+        mean_age = age_s + 0.5 * period  # the reading's age: t - t_read plus uniform in [0, T_update] in the module
+        return var + rate * rate * (mean_age * mean_age + period * period / 12.0)
 
-    def _compass(self, compass_rad, u: np.ndarray, dt_s: float, code_b: np.ndarray, bearing_deg=None
-                 ) -> tuple[np.ndarray | None, np.ndarray | None]:
+    def _compass(self, compass_rad, u: np.ndarray, dt_s: float, code_b: np.ndarray, bearing_deg=None,
+                 rate: np.ndarray | None = None, age_s=0.0) -> tuple[np.ndarray | None, np.ndarray | None]:
         """Update B from ``u = P e2``: feeds back, runs the gate state machine, returns the
         downdate vector (None: nothing fused) and the mask of heading resets (None: none)."""
         n = self.n
@@ -745,15 +761,18 @@ class BatchedIKF:
             comp = _as_vector(compass_rad, n)
             have = np.isfinite(comp)
         all_have = bool(have.all())
-        var_raw = self._ogc_compass_var(np.where(have, comp, 0.0), bearing_deg)
-        # the heading held since when (IndirectKalmanFilter._dwell), for the filters with a reading
-        limit_rad = self._decorrelation_rad
+        rate = np.zeros(n) if rate is None else rate
+        var_raw = self._ogc_compass_var(np.where(have, comp, 0.0), bearing_deg, rate, age_s)
+        # the time at the present heading over all visits (model.HeadingDwell), for the filters with a reading
         t = self.t_s
-        if np.any(limit_rad > 0.0):
-            moved = have & (~np.isfinite(self._dwell_since) | (np.abs(self.theta_rad - self._dwell_theta) > limit_rad))
-            self._dwell_theta[moved] = self.theta_rad[moved]
-            self._dwell_since[moved] = t
-            dwell = np.where(have & (limit_rad > 0.0), t - self._dwell_since, 0.0)
+        if self._dwell_on:
+            k = np.floor_divide(np.mod(self.theta_rad, 2.0 * math.pi), self._dwell_fine_rad).astype(np.intp)
+            k %= self._dwell_nbins
+            cols = np.flatnonzero(have & self._dwell_live)
+            self._dwell[k[cols], cols] += dt_s
+            half = model.HeadingDwell.WINDOW // 2
+            window = (k[None, :] + np.arange(-half, half + 1)[:, None]) % self._dwell_nbins[None, :]
+            dwell = np.where(have & self._dwell_live, self._dwell[window, np.arange(n)[None, :]].sum(axis=0), 0.0)
         else:
             dwell = np.zeros(n)
         tau = np.maximum(self._compass_tau_s, np.minimum(dwell, self._dwell_max_s))

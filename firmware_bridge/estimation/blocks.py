@@ -37,9 +37,11 @@ import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
-from .model import PARAM_ROWS
 from .nav import Increments
-from .state import N_STATES
+from .state import N_STATES, PARAMETER_STATES
+
+#: rows of the five calibration parameters (as model.PARAM_ROWS; from state.py, which model.py depends on too)
+PARAM_ROWS = tuple(int(s) for s in PARAMETER_STATES)
 
 __all__ = ["Coupling", "StateBlock", "StateLayout"]
 

@@ -241,7 +241,7 @@ class IndirectKalmanFilter:
         self._deviation = (self.layout.columns(deviation.BLOCK_NAME) if self.layout.has(deviation.BLOCK_NAME)
                            else None)
         self._theta_ref = theta  # the start heading: where an "auto" compass offset was captured
-        self._dwell = model.HeadingDwell(math.radians(config.noise.compass_decorrelation_deg), theta)  # ogc
+        self._dwell = model.HeadingDwell(math.radians(config.noise.compass_decorrelation_deg))  # ogc
         self._deviation_m2 = config.deviation_second_moments()
         self._kind = KIND_GYRO_HEADING if config.mode == "gyro" else KIND_ODOMETRY
         self._a_on = config.update_a_on
@@ -347,7 +347,9 @@ class IndirectKalmanFilter:
             if compass_heading_rad is None:
                 upd_b = "skipped"
             elif self._deviation is None:
-                upd_b, nis_b = self._update_compass(t_s, dt_s, compass_heading_rad, None, compass_bearing_deg)
+                rotation = inc.dtheta_odo_rad if inc.kind == KIND_ODOMETRY_NO_GYRO else inc.dpsi_rad
+                timing = (rotation / dt_s, 0.0 if compass_t_s is None else t_s - compass_t_s)
+                upd_b, nis_b = self._update_compass(t_s, dt_s, compass_heading_rad, None, compass_bearing_deg, timing)
             else:
                 upd_b, nis_b = self._update_compass(t_s, dt_s, compass_heading_rad,
                                                     self._deviation_row(t_s, dt_s, inc, compass_heading_rad,
@@ -383,14 +385,15 @@ class IndirectKalmanFilter:
 
     def _update_compass(self, t_s: float, dt_s: float, heading_rad: float,
                         deviation_row: tuple[float, np.ndarray, float, float] | None = None,
-                        bearing_deg: float | None = None) -> tuple[str, float]:
+                        bearing_deg: float | None = None, timing: tuple[float, float] = (0.0, 0.0)
+                        ) -> tuple[str, float]:
         cfg = self.config
         if deviation_row is None:
             # ogc: the deviation it does not estimate, correlated while the heading is held (model.py)
             var_raw = model.ogc_compass_var(cfg.noise, self._deviation_m2, self.nav.theta_rad, self._theta_ref,
                                             self._compass_offset_rad(heading_rad, bearing_deg),
-                                            cfg.compass_offset_captured)
-            r = model.r_update_b(cfg.noise, dt_s, self._dwell.update(t_s, self.nav.theta_rad), var_raw)
+                                            cfg.compass_offset_captured, *timing)
+            r = model.r_update_b(cfg.noise, dt_s, self._dwell.update(self.nav.theta_rad, dt_s), var_raw)
             y = wrap_pi(self.nav.theta_rad - heading_rad)
             u = self.P[:, 2].copy()
             p22 = float(u[2])

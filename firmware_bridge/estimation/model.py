@@ -68,11 +68,13 @@ Measurement B (fused heading vs compass), mode ogc::
     z2 = wrap(theta_hat - theta_C),  H2 = e_2,
     R2 = var_C * max(1, 2*tau/dt),   tau = max(tau_c, min(dwell, dwell_max))      (correlated error, noise.py)
     var_C = sigma_r^2 + E[a^2] + sum_k E[c_k^2] (phi_k(psi) - phi_k(psi0))^2       (deviation.noise_variance)
+            + omega^2 ((t - t_read + T/2)^2 + T^2/12)             (the reading is older than the tick)
 
 ``var_C`` is the deviation the compass carries and ogc does not estimate, from the
 same prior ogcd starts from (ogcd estimates it: deviation.py); ``dwell`` is how long
-the heading has stayed within ``compass_decorrelation_deg`` (the deviation is a
-function of the heading: it stays while the heading stays).
+the robot has been within ``compass_decorrelation_deg`` / 2 of its present heading,
+over all its visits: the deviation is a function of the heading, so it stays while the
+heading stays and comes back with it (HeadingDwell).
 """
 
 from __future__ import annotations
@@ -239,33 +241,52 @@ def h_update_b() -> np.ndarray:
 
 
 def ogc_compass_var(noise: NoiseConfig, second_moments: tuple[float, ...], theta_rad: float, theta_ref_rad: float,
-                    offset_rad: float, captured: bool = True) -> float:
+                    offset_rad: float, captured: bool = True, yaw_rate_rad_s: float = 0.0, age_s: float = 0.0) -> float:
     """ogc: one reading's variance, ``sigma_r^2`` plus the deviation ogc does not estimate, at the bearing of
-    the heading ``theta_rad`` (``psi = o - (theta - theta_ref)`` captured, ``o - theta`` configured)."""
+    the heading ``theta_rad`` (``psi = o - (theta - theta_ref)`` captured, ``o - theta`` configured), plus the
+    rotation between the reading's instant and the tick's, which ogc takes as one: the reading is
+    ``age_s`` (t - t_read) plus its age in the module (uniform in [0, T_update]) old, so
+    ``omega^2 ((age + T/2)^2 + T^2/12)``."""
     psi0 = offset_rad  # the bearing where the offset was taken (the deviation is zero-mean under the prior)
     psi = psi0 - (theta_rad - theta_ref_rad) if captured else psi0 - theta_rad
-    return noise.compass_residual_var_rad2 + deviation.noise_variance(second_moments, psi, psi0, captured=captured)
+    period = noise.compass_update_period_s
+    mean_age = age_s + 0.5 * period
+    timing = yaw_rate_rad_s * yaw_rate_rad_s * (mean_age * mean_age + period * period / 12.0)
+    return (noise.compass_residual_var_rad2 + deviation.noise_variance(second_moments, psi, psi0, captured=captured)
+            + timing)
 
 
 class HeadingDwell:
-    """How long the heading has stayed within ``limit_rad`` of where it was when the dwell began (ogc's
-    compass correlation: the deviation stays while the heading stays). ``limit_rad`` 0: always 0."""
+    """How long the robot has been at its present heading, over all its visits (ogc's compass correlation:
+    the deviation is a function of the heading, so readings at a heading already seen repeat its error).
 
-    __slots__ = ("limit_rad", "theta_rad", "since_s")
+    A histogram of headings in fine bins (``limit_rad / WINDOW`` wide); each reading adds the step's ``dt``
+    to its bin, and the dwell is the sum over the ``WINDOW`` bins centred on it (a window ``limit_rad``
+    wide, so no heading sits on an edge). ``limit_rad`` 0: always 0 (the correlation time alone).
+    """
 
-    def __init__(self, limit_rad: float, theta_rad: float = 0.0) -> None:
+    WINDOW = 9
+    __slots__ = ("limit_rad", "bins", "_fine_rad")
+
+    def __init__(self, limit_rad: float) -> None:
         self.limit_rad = limit_rad
-        self.theta_rad = theta_rad
-        self.since_s = math.nan
+        self._fine_rad = limit_rad / self.WINDOW if limit_rad > 0.0 else 0.0
+        n = max(self.WINDOW, math.ceil(2.0 * math.pi / self._fine_rad - 1e-9)) if limit_rad > 0.0 else 1
+        self.bins = [0.0] * n
 
-    def update(self, t_s: float, theta_rad: float) -> float:
-        """The dwell at ``t_s`` for the heading ``theta_rad`` (unwrapped); restarts it past the limit."""
+    def index(self, theta_rad: float) -> int:
+        return int((theta_rad % (2.0 * math.pi)) // self._fine_rad) % len(self.bins)
+
+    def update(self, theta_rad: float, dt_s: float) -> float:
+        """Add ``dt_s`` at the heading ``theta_rad``; the time spent within the window around it."""
         if self.limit_rad <= 0.0:
             return 0.0
-        if not math.isfinite(self.since_s) or abs(theta_rad - self.theta_rad) > self.limit_rad:
-            self.theta_rad = theta_rad
-            self.since_s = t_s
-        return t_s - self.since_s
+        bins = self.bins
+        n = len(bins)
+        k = self.index(theta_rad)
+        bins[k] += dt_s
+        half = self.WINDOW // 2
+        return sum(bins[(k + j) % n] for j in range(-half, half + 1))
 
 
 def compass_inflation(noise: NoiseConfig, dt_s: float, dwell_s: float = 0.0) -> float:

@@ -14,7 +14,11 @@ import threading
 from typing import Any
 
 from firmware_bridge.config import BridgeConfig
-from firmware_bridge.runtime.compass_calibration import CompassCalibrator, format_report, run_compass_calibration
+from firmware_bridge.runtime.compass_calibration import (
+    CompassCalibrator,
+    format_report,
+    run_compass_calibration,
+)
 
 __all__ = ["calibrate_command"]
 

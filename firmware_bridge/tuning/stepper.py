@@ -5,7 +5,8 @@
     no increment, or t1 <= t0        hold: no filter step (the record repeats the last estimate)
     else                             dt = t1 - t0; gap = t0 - (t1 of the last fused increment), when > 0
                                      filter.step_accounted(t1, dt, d_left, d_right, dpsi | None,
-                                                           compass heading | None, gap_s=gap)
+                                                           compass heading | None, gap_s=gap,
+                                                           its bearing and read time)
 
 :class:`BatchedStepper` does exactly that with one :class:`BatchedIKF` of N noise
 settings, and :func:`batched_filters` builds it as ``Station.apply_startup`` builds
@@ -61,5 +62,8 @@ class BatchedStepper:
         if gap_s > 0.0:
             self.encoder_gaps += 1
         self._last_fused_t1_s = inc.t1_s
+        comp = inputs.compass  # its bearing and read time: ogc's compass noise (as NavigationBridge.step)
+        bearing, read_t = (None, None) if comp is None else (comp.bearing_deg, comp.t_s)
         return self.filters.step_accounted(inc.t1_s, inc.t1_s - inc.t0_s, inc.d_left_m, inc.d_right_m,
-                                           inputs.dpsi_rad, inputs.heading_rad, gap_s=gap_s)
+                                           inputs.dpsi_rad, inputs.heading_rad, gap_s=gap_s,
+                                           compass_bearing_deg=bearing, compass_t_s=read_t)
