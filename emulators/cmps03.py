@@ -26,9 +26,9 @@ Behaviour (devices.md 1.2-1.4):
 
         B' = (e_E - e_W) / 2,   C' = (e_N - e_S) / 2     correction B' sin b + C' cos b
 
-  so exact points remove the one-cycle term, a point off its cardinal by delta
-  leaves about delta/2 of one-cycle deviation, and the two-cycle (soft-iron) term
-  and the offset stay (they do not enter B', C'). This is the emulator's model
+  so exact points remove the one-cycle term, points off their cardinals leave about
+  half their pointing errors' difference as one-cycle deviation, and the two-cycle
+  (soft-iron) term and the offset stay (at exact cardinals they do not enter B', C'). This is the emulator's model
   of the module's procedure, not its firmware.
 * Disturbance zones: callables ``f(position) -> deg`` or :class:`DisturbanceZone`
   (steel near a point) evaluated at ``position()`` (x, y in metres).

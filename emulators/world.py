@@ -88,10 +88,10 @@ TABLE1_PAPER_KEYS = ("eps_left", "eps_right", "wheelbase_error_m", "gyro_scale_e
 #: its range: the standstill null calibration removes it before the run, whatever it is.
 PAPER_ERRORS: dict[str, float] = {
     "eps_left": -0.0037,
-    "eps_right": 0.0010,
-    "wheelbase_error_m": 0.009,
-    "gyro_scale_error": 0.0078,
-    "gyro_bias_rad_s": 0.0017,
+    "eps_right": TABLE1_RANGES["eps_right"][1],  # +0.0010
+    "wheelbase_error_m": TABLE1_RANGES["wheelbase_error_m"][1],  # 9 mm
+    "gyro_scale_error": TABLE1_RANGES["gyro_scale_error"][1],  # +0.0078
+    "gyro_bias_rad_s": 0.5 * sum(TABLE1_RANGES["gyro_bias_rad_s"]),  # 0.0017 rad/s
 }
 # (the gyro grid, 3 seeds each, og's final error estimate - truth: eps_g 0 -> (-0.3, +1.9) cm, 0.004 ->
 # (+1.9, -2.4), 0.0078 -> (+4.1, -6.7); a negative scale error (the other reading of the printed ratio)
