@@ -33,9 +33,10 @@ MODES = ("og", "ogc", "ogcd")
 BLOCK = ("dev_a_rad", "dev_b_rad", "dev_c_rad", "dev_d_rad", "dev_e_rad", "compass_lag_s")
 
 
-def campaign(runs: int, laps: int, seed: int, workers: int, deviation: bool) -> dict:
+def campaign(runs: int, laps: int, seed: int, workers: int, deviation: bool) -> tuple[dict, list]:
     specs = [RunSpec(seed=seed + i, laps=laps, modes=MODES, compass_deviation=deviation) for i in range(runs)]
-    return summarize(simulate_many(specs, workers=workers))
+    results = simulate_many(specs, workers=workers)
+    return summarize(results), results
 
 
 def claims(on: dict, off: dict) -> dict[str, bool]:
@@ -53,6 +54,15 @@ def claims(on: dict, off: dict) -> dict[str, bool]:
         "deviation off: ogcd heading RMSE no worse than ogc":
             f["ogcd"]["heading_rmse_deg"]["median"] <= f["ogc"]["heading_rmse_deg"]["median"],
     }
+
+
+def _print_runs(results: list, n: int = 5) -> None:
+    print(f"  ogcd's deviation in the first {n} runs, estimate +- sigma against the emulator's truth (deg):")
+    for r in results[:n]:
+        cal = r.metrics["ogcd"]["calibration"]
+        cells = "  ".join(f"{k[4].upper()} {math.degrees(cal[k]['estimate']):+5.2f} +- {math.degrees(cal[k]['sigma']):4.2f}"
+                          f" ({math.degrees(cal[k]['truth']):+5.2f})" for k in BLOCK[1:5])
+        print(f"    seed {r.spec.seed}: {cells}")
 
 
 def _print(title: str, summary: dict) -> None:
@@ -82,14 +92,15 @@ def main() -> None:
     args = ap.parse_args()
     logging.basicConfig(level=logging.CRITICAL)
     t0 = time.perf_counter()
-    on = campaign(args.runs, args.laps, args.seed, args.workers, True)
-    off = campaign(args.runs, args.laps, args.seed, args.workers, False)
+    on, on_runs = campaign(args.runs, args.laps, args.seed, args.workers, True)
+    off, _ = campaign(args.runs, args.laps, args.seed, args.workers, False)
     verdict = claims(on, off)
     if args.json:
         print(json.dumps({"deviation_on": on, "deviation_off": off, "claims": verdict}, indent=2,
                          default=lambda v: None))
         return
     _print(f"deviation on, rectangle x{args.laps} laps", on)
+    _print_runs(on_runs)
     _print(f"deviation off, rectangle x{args.laps} laps", off)
     print(f"\nclaims ({time.perf_counter() - t0:.0f} s):")
     for name, ok in verdict.items():
