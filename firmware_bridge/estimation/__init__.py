@@ -1,4 +1,4 @@
-"""Estimation: the odometry main system, its 9-state error model and the indirect Kalman filter.
+"""Estimation: the odometry main system, its 9-state error model (plus per-mode blocks) and the indirect Kalman filter.
 
 Modules, one concept each::
 
@@ -7,6 +7,8 @@ Modules, one concept each::
     model.py        F, G/Q, H1, H2, R and the update-A noise correlation of one step
     noise.py        NoiseConfig: every figure with its kind (std/var) and basis in its name
     fast.py         the structure-exploiting covariance arithmetic used by ikf.py
+    blocks.py       StateBlock, StateLayout: optional blocks of error states after the nine, per mode
+    deviation.py    the compass block (offset error, deviation, latency) and ogcd's update B
     ikf.py          FilterConfig, IndirectKalmanFilter, StepResult
     batched.py      BatchedIKF: N filters as arrays (Monte Carlo, sweeps)
     calibration.py  Calibration: the five learnt parameters and their JSON file

@@ -21,24 +21,23 @@ Where the numbers come from (``/shared/protocols`` notes, seed paper Table 1):
   reading is rejected the same way, and then the gyro was the wrong one) and the
   position variance by ``(bump_lever_arm_m * kick)^2`` (the shove no sensor
   sees; ``estimation/unobserved.py``).
-* Compass deviation, measured (24-hour-soak diagnosis): with the emulated
-  deviation (offset captured at start, residual one-cycle deviation of up to
-  3 deg) the sampled heading NEES of fault-free soaks was 0.5-0.7, and without the
-  deviation 0.15-0.5 (1 dof: consistent is 1): the 3.5 deg / 3 s model already
-  covers it, so no deviation term was added.
-* Compass correlation. The emulated CMPS03 error is 1 deg of white noise plus a
-  deviation that is a function of the bearing (offset plus a one-cycle sinusoid
-  of up to 3 deg, ``emulators.world``), as hard/soft iron makes it on a real
-  robot: constant while the robot holds a heading and changing at a turn. Its
-  correlation time is therefore about the time spent on one heading (a leg of
-  the rectangle, 2.0-2.5 m at 0.2 m/s, lasts 10-12.5 s), but the filter has no
-  state for it, and a long time makes the compass slow to pull back a heading
-  that an unmodelled event (a fault, a bump) knocked off. 3 s is a tuning
-  between the two, measured on the emulated stack: ogc's average final NEES
-  over 50 rectangle runs was 2.70 (band [2.36, 3.72]) with 3 s, and the
-  10-minute fault soak (tests/test_soak.py, seed 2) kept the heading within
-  4.6 deg (with 10 s: 7.1 deg). With the former 1 s, ogc's NEES was 9-11 and
-  ogc ended worse than og. It is not a datasheet figure.
+* Compass, as ogc sees it (``model.ogc_compass_var``). The emulated CMPS03 error
+  is 1 deg of white noise plus a deviation that is a function of the bearing
+  (offset plus a one-cycle sinusoid of up to 3 deg, ``emulators.world``), as
+  hard/soft iron makes it on a real robot: constant while the robot holds a
+  heading, back when it returns to it. ogc does not estimate it, so a reading's
+  variance is the white part (``compass_residual_std_deg``) plus what the deviation
+  prior (``FilterConfig.compass_deviation_prior_*``, the same ogcd starts from)
+  implies relative to the heading where the offset was captured, plus the rotation
+  between the reading's instant and the tick; it is inflated by ``2 tau / dt`` with
+  ``tau`` the longer of ``compass_correlation_time_s`` (3 s: the turns, where the
+  heading moves through the deviation quickly) and the time spent at the present
+  heading over all visits (``compass_decorrelation_deg`` wide, up to
+  ``compass_dwell_max_s``). Before, ogc took the accuracy (3.5 deg) as noise
+  decorrelating in 3 s whatever the robot did: NEES 5.4-6.7 on the UMBmark squares'
+  20 s legs, ogc worse than og in position (README, "Consistent on every route").
+  ``compass_std_deg`` remains the figure of the failed-compass logic (its
+  consistency check and the reset's variance, ikf.py).
 * Priors of the five calibration parameters, from the seed paper's Table 1
   (printed as 1 + eps). The filter starts at the nominal values (zero), so the
   prior covariance is the second moment *about zero* of a uniform draw inside
