@@ -267,3 +267,32 @@ def test_with_the_deviation_off_ogcd_does_not_invent_one(campaign):
     for name in ("dev_b_rad", "dev_c_rad"):
         c = m["ogcd"]["calibration"][name]
         assert c["truth"] == 0.0 and c["rmse"] < 2.5 * c["sigma"], (name, c)
+
+
+def test_a_replay_of_an_ogcd_run_is_identical_to_it(tmp_path):
+    """The reading's bearing and read time reach ogcd through the tick inputs, so a replay recomputes them."""
+    from firmware_bridge.capture.replay import replay_capture
+    from firmware_bridge.config import default_config
+    from firmware_bridge.runtime.simulate import simulate_run
+
+    path = tmp_path / "ogcd.pcapng"
+    live: list[dict] = []
+    simulate_run(RunSpec(seed=7, modes=("ogc", "ogcd"), capture_path=str(path)), on_record=live.append)
+    replayed: list[dict] = []
+    result = replay_capture(path, default_config(), modes=["ogc", "ogcd"], on_record=replayed.append)
+    assert result.identical_to_capture is True and result.ticks_compared > 500
+    assert replayed == live
+    mine = [r for r in live if r["mode"] == "ogcd"]
+    assert sum(r["updates"]["B"] == "applied" for r in mine) > 500
+    assert set(mine[-1]["calib"]) >= {"dev_a_rad", "dev_b_rad", "dev_e_rad", "compass_lag_s"}
+
+
+@pytest.mark.parametrize("key, value", [("compass_deviation_deg", [1.0, 2.0]),
+                                        ("compass_deviation_std_deg", [1.0, 1.0, 0.0, 1.0]),
+                                        ("compass_offset_error_std_deg", -1.0)])
+def test_bad_deviation_prior_keys_are_config_errors_naming_the_key(key, value):
+    from firmware_bridge.config import parse_config
+
+    with pytest.raises(ConfigError) as info:
+        parse_config({"filter": {key: value}}, "bridge.toml")
+    assert info.value.key == f"filter.{key}"
