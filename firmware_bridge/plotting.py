@@ -10,6 +10,8 @@ from typing import Any
 
 import numpy as np
 
+from firmware_bridge.angles import wrap_pi
+
 __all__ = ["plot_run"]
 
 COLORS = {"truth": "black", "odometry": "tab:cyan", "gyro": "tab:red", "og": "tab:blue", "ogc": "tab:green",
@@ -63,7 +65,7 @@ def plot_run(result: Any, path: str) -> None:
                 arr = traj[name]
                 series.append((name, np.interp(tc, arr[:, 0], np.unwrap(arr[:, 3])), COLORS[name], f"{name} - compass"))
         for name, heading, color, label in series:
-            diff = np.degrees(_wrap(heading - hc))
+            diff = np.degrees(wrap_pi(heading - hc))
             ax.plot(tc - t0, diff, color=color, lw=0.5, alpha=0.25)
             ax.plot(tc - t0, _smooth(diff, 10), color=color, lw=1.6, ls="--" if name == "truth" else "-",
                     label=f"{label}, 1 s mean")
@@ -106,6 +108,3 @@ def _smooth(values: np.ndarray, n: int) -> np.ndarray:
     den = np.convolve(np.ones(len(values)), kernel, mode="same")
     return num / den
 
-
-def _wrap(a: np.ndarray) -> np.ndarray:
-    return (a + math.pi) % (2 * math.pi) - math.pi

@@ -32,13 +32,12 @@ from typing import Any
 
 import numpy as np
 
+from firmware_bridge.angles import wrap_pi
+
 __all__ = ["Sweep", "CalibrationReport", "CompassCalibrator", "run_compass_calibration", "format_report"]
 
 CARDINALS_DEG = (0.0, 90.0, 180.0, 270.0)
 
-
-def _wrap(a: float) -> float:
-    return (a + math.pi) % (2.0 * math.pi) - math.pi
 
 
 @dataclass
@@ -91,7 +90,7 @@ class CompassCalibrator:
         self._heading: float | None = None
         self._compass: list[tuple[float, float, float]] = []  # (t, theta_C, bearing)
         self._lock = threading.Lock()
-        station.compass_feed.listeners.append(self._on_compass)
+        station.compass_feed.add_listener(self._on_compass)
 
     # -- inputs ------------------------------------------------------------------------------
     def on_record(self, rec: dict[str, Any]) -> None:
@@ -103,7 +102,7 @@ class CompassCalibrator:
             if self._heading is None:
                 self._heading = theta
             else:
-                self._heading += _wrap(theta - self._heading)
+                self._heading += wrap_pi(theta - self._heading)
 
     def _on_compass(self, sample: Any) -> None:
         with self._lock:
@@ -143,7 +142,7 @@ class CompassCalibrator:
             readings = list(self._compass)
         if not readings:
             raise RuntimeError("no compass reading while holding still")
-        diff = [_wrap(h - theta_g) for _, h, _ in readings]
+        diff = [wrap_pi(h - theta_g) for _, h, _ in readings]
         s = sum(math.sin(math.radians(b)) for _, _, b in readings)
         c = sum(math.cos(math.radians(b)) for _, _, b in readings)
         return (math.atan2(sum(math.sin(d) for d in diff), sum(math.cos(d) for d in diff)),
@@ -161,7 +160,7 @@ class CompassCalibrator:
             diff, bearing, _ = self.hold()
             r.append(diff)
             bearings.append(bearing)
-        closure = _wrap(r[n] - r[0])
+        closure = wrap_pi(r[n] - r[0])
         corrected = np.array([r[k] - closure * k / n for k in range(n)])
         corrected = np.unwrap(corrected)
         residual = corrected - corrected.mean()
