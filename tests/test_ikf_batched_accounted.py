@@ -35,8 +35,18 @@ def _variants(n: int) -> list[NoiseConfig]:
             bump_lever_arm_m=rng.uniform(0.0, 0.4),
             gyro_bias_rw_std_rad_s_per_rtsec=base.gyro_bias_rw_std_rad_s_per_rtsec * rng.uniform(0.1, 10),
             encoder_scale_rw_std_per_rtsec=base.encoder_scale_rw_std_per_rtsec * rng.uniform(0.1, 10),
-            initial_heading_std_rad=rng.uniform(1e-4, 1e-2)))
+            initial_heading_std_rad=rng.uniform(1e-4, 1e-2),
+            # ogc's compass noise (the deviation it does not estimate, held while the heading is held)
+            compass_residual_std_deg=rng.uniform(0.3, 3.0), compass_decorrelation_deg=rng.choice([0.0, 20.0, 45.0]),
+            compass_dwell_max_s=rng.uniform(5.0, 90.0), compass_update_period_s=rng.uniform(0.02, 0.2)))
     return out
+
+
+def _reading_of(row, k: int, offset_deg: float = 37.0):
+    """The compass reading's bearing (theta_C = offset - bearing) and read time (up to 0.15 s before the tick)."""
+    if row[5] is None:
+        return math.nan, math.nan
+    return (offset_deg - math.degrees(row[5])) % 360.0, row[0] - 0.15 * ((k * 7919) % 100) / 100.0
 
 
 def _stream_with_faults(seed: int, steps: int):
@@ -61,9 +71,11 @@ def _nan(v):
     return math.nan if v is None else v
 
 
-@pytest.mark.parametrize("mode, shared", [("ogc", True), ("ogc", False), ("og", True), ("gyro", True),
-                                          ("odometry", True)])
-def test_batched_with_noise_per_filter_equals_single_filters_stepped_accounted(mode, shared):
+@pytest.mark.parametrize("mode, shared, timed", [("ogc", True, False), ("ogc", False, False), ("ogc", False, True),
+                                                 ("og", True, False), ("gyro", True, False), ("odometry", True, False)])
+def test_batched_with_noise_per_filter_equals_single_filters_stepped_accounted(mode, shared, timed):
+    """``timed``: each reading with its bearing and read time, as the bridge passes them (ogc's compass
+    noise takes the offset from the bearing and the rotation since the read)."""
     n, steps = 8, 700
     noises = _variants(n)
     cfg = FilterConfig(mode=mode)
@@ -79,9 +91,18 @@ def test_batched_with_noise_per_filter_equals_single_filters_stepped_accounted(m
     for k in range(steps):
         rows = [s[0][k] for s in streams]
         gap = gaps.get(k, 0.0)
-        results = [f.step_accounted(*r, gap_s=gap) for f, r in zip(singles, rows)]
+        if timed:
+            reads = [_reading_of(r, k + i) for i, r in enumerate(rows)]
+            results = [f.step_accounted(*r, gap_s=gap, compass_bearing_deg=None if r[5] is None else b,
+                                        compass_t_s=None if r[5] is None else t)
+                       for f, r, (b, t) in zip(singles, rows, reads)]
+            extra = {"compass_bearing_deg": [b for b, _ in reads], "compass_t_s": [t for _, t in reads]}
+        else:
+            results = [f.step_accounted(*r, gap_s=gap) for f, r in zip(singles, rows)]
+            extra = {}
         code_a, code_b = batched.step_accounted(rows[0][0], rows[0][1], [r[2] for r in rows], [r[3] for r in rows],
-                                                [_nan(r[4]) for r in rows], [_nan(r[5]) for r in rows], gap_s=gap)
+                                                [_nan(r[4]) for r in rows], [_nan(r[5]) for r in rows], gap_s=gap,
+                                                **extra)
         for i, res in enumerate(results):
             got = (UPDATE_CODES[code_a[i]], UPDATE_CODES[code_b[i]])
             assert got == (res.updates["A"], res.updates["B"]), (k, i)

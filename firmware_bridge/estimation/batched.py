@@ -49,8 +49,12 @@ Outcome codes (``UPDATE_CODES``): 0 off, 1 skipped, 2 applied, 3 rejected, 4 res
 
 Per-filter noise (``noise=`` a sequence of N :class:`NoiseConfig`): every noise figure
 becomes an (N,) vector in the same expressions (encoder and gyro variances, the parameter
-random walks, the compass variance and its correlation inflation, the bump lever arm, the
-initial covariance), so one batch steps N noise settings over one sensor stream (tuning).
+random walks, the compass variance and its correlation inflation, ogc's compass noise: the
+residual variance, the update period, the dwell's window and its cap, each filter's heading
+histogram, the bump lever arm, the initial covariance), so one batch steps N noise settings
+over one sensor stream (tuning). The readings' bearings and read times (``compass_bearing_deg``,
+``compass_t_s``) are what the bridge gives the single filter: ogc's compass noise needs them.
+Mode ``ogcd`` (block states) is the single filter's only: the constructor refuses it.
 With one setting for all they stay scalars (the Monte Carlo path, unchanged).
 
 The bridge's entry point is :meth:`BatchedIKF.step_accounted`, as for the single filter:
