@@ -29,6 +29,12 @@ H1 = d_dth_O - d_dpsi, R1 = g V g^T and C = cov(x, v) = G V g^T with g = n_dth_O
 theta_C), H2 = e_2. Kalman: K = (P H^T + C)/S with S = H P H^T + R + 2 H C, and the
 Joseph form generalised to correlated noise. Feedback as the note says.
 
+Mode ``ogcd`` adds the compass's six states (a, B, C, D, E, tau) after the nine, truth -
+estimate, constants with a random walk that enter no base row of F and only update B;
+its update B is derived here (``_ogcd_row``) from the reading's model in
+docs/compass-deviation.md (what the driver delivers at a heading, given the deviation,
+the offset and the module's latency), not taken from deviation.py.
+
 Where the note leaves a choice open, the reference takes the one the package
 documents (model.py, ikf.py), each re-written here:
 
@@ -68,10 +74,20 @@ def _wrap(a: float) -> float:
     return (a + math.pi) % (2 * math.pi) - math.pi
 
 
-def _e(i: int) -> np.ndarray:
-    v = np.zeros(N)
+def _e(i: int, n: int = N) -> np.ndarray:
+    v = np.zeros(n)
     v[i] = 1.0
     return v
+
+
+def _phi(psi: float) -> np.ndarray:
+    """The deviation's harmonics at the bearing psi: (sin psi, cos psi, sin 2psi, cos 2psi)."""
+    return np.array([math.sin(psi), math.cos(psi), math.sin(2 * psi), math.cos(2 * psi)])
+
+
+def _dphi(psi: float) -> np.ndarray:
+    """Their derivatives d phi / d psi."""
+    return np.array([math.cos(psi), -math.sin(psi), 2 * math.cos(2 * psi), -2 * math.sin(2 * psi)])
 
 
 class ReferenceIKF:
@@ -81,12 +97,23 @@ class ReferenceIKF:
         x, y, theta = pose
         self.nav = SimpleNamespace(x_m=x, y_m=y, theta_rad=theta, theta_gyro_rad=theta, eps_r=0.0, eps_l=0.0,
                                    b_m=0.0, eps_g=0.0, bias_g_rad_s=0.0)
-        p = np.zeros((N, N))
+        # mode ogcd: six more states after the nine, the compass's (a, B, C, D, E, tau), truth - estimate
+        self.block = config.mode == "ogcd"
+        self.n = n = N + 6 if self.block else N
+        p = np.zeros((n, n))
         p[0, 0] = p[1, 1] = noise.initial_position_std_m ** 2
         p[2, 2] = p[6, 6] = noise.initial_heading_std_rad ** 2
         p[np.ix_(PARAMS, PARAMS)] = np.array(noise.prior_parameter_cov())  # the start estimate is 0
+        if self.block:
+            period = noise.compass_update_period_s
+            # estimates: no offset error, the config's deviation prior, the latency's mean (uniform in [0, T])
+            self.c = np.array([0.0, *config.compass_deviation_prior_rad, period / 2])
+            p[N:, N:] = np.diag([config.compass_offset_error_std_rad ** 2,
+                                 *(s * s for s in config.compass_deviation_prior_std_rad), period ** 2 / 12])
+            rw = noise.compass_deviation_rw_std_rad_per_rtsec ** 2
+            self.q_block = np.array([rw] * 5 + [noise.compass_lag_rw_std_s_per_rtsec ** 2])
         self.P = p
-        self.x = np.zeros(N)
+        self.x = np.zeros(n)
         self.state = "ok"
         self.reject_since = None
         self.good_in_a_row = 0
@@ -155,18 +182,19 @@ class ReferenceIKF:
 
     # -- Kalman update -------------------------------------------------------------------------------
     def _innovation(self, H: np.ndarray, R: float, z: float, C: np.ndarray | None = None):
-        C = np.zeros(N) if C is None else C
+        C = np.zeros(self.n) if C is None else C
         S = float(H @ self.P @ H) + R + 2.0 * float(H @ C)
         y = z - float(H @ self.x)
         return S, y
 
     def _apply(self, H: np.ndarray, R: float, S: float, y: float, C: np.ndarray | None = None):
         """K = (P H^T + C)/S; P = (I-KH) P (I-KH)^T + K R K^T - (I-KH) C K^T - K C^T (I-KH)^T."""
-        C = np.zeros((N, 1)) if C is None else C.reshape(N, 1)
-        H = H.reshape(1, N)
+        n = self.n
+        C = np.zeros((n, 1)) if C is None else C.reshape(n, 1)
+        H = H.reshape(1, n)
         K = (self.P @ H.T + C) / S
         self.x = self.x + K[:, 0] * y
-        I_KH = np.eye(N) - K @ H
+        I_KH = np.eye(n) - K @ H
         self.P = I_KH @ self.P @ I_KH.T + K @ K.T * R - I_KH @ C @ K.T - K @ C.T @ I_KH.T
         self._feedback()
 
@@ -182,16 +210,24 @@ class ReferenceIKF:
         n.theta_gyro_rad -= x[6]
         n.eps_g += x[7]
         n.bias_g_rad_s += x[8]
-        self.x = np.zeros(N)
+        if self.block:
+            self.c = self.c + x[N:]
+        self.x = np.zeros(self.n)
 
     # -- the step ------------------------------------------------------------------------------------
-    def step(self, t, dt, d_left, d_right, dpsi, compass):
+    def step(self, t, dt, d_left, d_right, dpsi, compass, bearing_deg=None, read_t=None):
+        """One tick; ``bearing_deg`` and ``read_t``: the compass reading's bearing and read time (the
+        offset o = theta_C + bearing, the reading's age t - read_t; without them o is the config's, age 0)."""
         cfg = self.cfg
         F, Q, a = self._propagate(dt, d_left, d_right, dpsi)
+        if self.block:  # the block: constants with a random walk, in no base row of F, not in H1 or C
+            F = np.block([[F, np.zeros((N, 6))], [np.zeros((6, N)), np.eye(6)]])
+            Q = np.block([[Q, np.zeros((N, 6))], [np.zeros((6, N)), np.diag(self.q_block * dt)]])
+            a = {k: (np.concatenate([v, np.zeros(6)]) if k in ("H", "C") else v) for k, v in a.items()}
         self.x = F @ self.x
         self.P = F @ self.P @ F.T + Q
         out = {"A": "off", "B": "off"}
-        if cfg.mode in ("og", "ogc"):
+        if cfg.mode in ("og", "ogc", "ogcd"):
             if dpsi is None:
                 out["A"] = "skipped"
             else:
@@ -203,11 +239,17 @@ class ReferenceIKF:
                     out["A"] = "rejected"
                     self.nav.theta_rad -= y  # follow the gyro over a rejected interval
                     self.P[2, 2] += cfg.noise.gyro_arw_rad_per_rtsec ** 2 * dt
-        if cfg.mode == "ogc":
-            out["B"] = "skipped" if compass is None else self._compass(t, dt, compass)
+        if cfg.mode in ("ogc", "ogcd"):
+            if compass is None:
+                out["B"] = "skipped"
+            else:
+                o = (_wrap(compass + math.radians(bearing_deg)) if bearing_deg is not None
+                     else math.radians(cfg.compass_offset_deg))
+                age = 0.0 if read_t is None else t - read_t
+                out["B"] = self._compass(t, dt, compass, o, age)
         return out
 
-    def _ogc_compass_var(self, dt):
+    def _ogc_compass_var(self, dt, o, age):
         """One reading's variance in ogc: the residual noise, the deviation it does not estimate, the timing.
 
         The reading is theta_C = o - (psi + a + h(psi)) at the bearing psi, h(psi) = B sin psi + C cos psi
@@ -215,25 +257,71 @@ class ReferenceIKF:
         its error is a + h(psi) - h(psi0), psi = psi0 - (theta - theta_ref), psi0 = o (the filter takes
         the coefficients as zero-mean with the config's prior second moments, so its variance is
         E[a^2] + sum_k E[c_k^2] (phi_k(psi) - phi_k(psi0))^2); a configured offset: psi0 = o, the
-        reference terms drop (phi_k(psi0) = 0). The module's sample is older than the tick by a time
-        uniform in [0, T] (T its update period; the reading taken as read at the tick): at the rate w of
-        this step the heading moved by w times that, mean w T/2, variance w^2 T^2/12.
+        reference terms drop (phi_k(psi0) = 0). The module's sample is older than the tick by the
+        reading's age plus a time uniform in [0, T] (T its update period): at the rate w of this step the
+        heading moved by w times that, mean w (age + T/2), variance w^2 T^2/12.
         """
         cfg = self.cfg
-        o = math.radians(cfg.compass_offset_deg)
         captured = cfg.compass_offset_captured
         psi = o - (self.nav.theta_rad - self.theta_ref) if captured else o - self.nav.theta_rad
         m2 = [cfg.compass_offset_error_std_rad ** 2] + [s * s + m * m for s, m in zip(
             cfg.compass_deviation_prior_std_rad, cfg.compass_deviation_prior_rad)]
 
-        def phi(b):
-            return (math.sin(b), math.cos(b), math.sin(2 * b), math.cos(2 * b))
-
-        phi0 = phi(o) if captured else (0.0, 0.0, 0.0, 0.0)
+        phi0 = _phi(o) if captured else np.zeros(4)
         w, period = self.rotation / dt, cfg.noise.compass_update_period_s
         return (math.radians(cfg.noise.compass_residual_std_deg) ** 2 + m2[0]
-                + sum(m * (p - p0) ** 2 for m, p, p0 in zip(m2[1:], phi(psi), phi0))
-                + (w * period / 2) ** 2 + w * w * period * period / 12)
+                + float(np.dot(m2[1:], (_phi(psi) - phi0) ** 2))
+                + (w * (age + period / 2)) ** 2 + w * w * period * period / 12)
+
+    def _ogcd_row(self, dt, compass, o, age):
+        """ogcd's update B from the reading's model (docs/compass-deviation.md), derived here.
+
+        The truth: the reading shows the heading theta_c = theta - w (age + tau) of the module's sample;
+        captured offset: psi0 + h(psi0) = o - a fixes the bearing psi0 at the start heading theta_ref,
+        psi = psi0 - (theta_c - theta_ref), and theta_C = o - psi - h(psi) = theta_c - theta_ref + h(psi0)
+        - h(psi) + a; configured: psi = o - a - theta_c, theta_C = a + theta_c - h(psi). With f(estimate)
+        the predicted reading, z2 = wrap(f - theta_C) ~ f_theta dtheta - f_c dc (dc = truth - estimate), so
+        H2 = (f_theta at theta, -f_c at the block). Differentiating (implicitly for psi0: d psi0 / d a =
+        -1 / (1 + h'(psi0)), d psi0 / d c_k = -phi_k(psi0) / (1 + h'(psi0))):
+        f_theta = 1 + h'(psi), f_a = rho, f_ck = rho phi_k(psi0) - phi_k(psi) with rho = (1 + h'(psi)) /
+        (1 + h'(psi0)) (configured: rho = 1 + h'(psi), no psi0 terms), f_tau = -w (1 + h'(psi)).
+        R2 = sigma_r^2 max(1, 2 tau_r / dt); the gate's raw variance sigma_r^2. Returns (z, H, R, raw).
+        """
+        cfg, noise = self.cfg, self.cfg.noise
+        a, k, tau = self.c[0], self.c[1:5], self.c[5]
+        w = self.rotation / dt
+        theta_c = self.nav.theta_rad - w * (age + tau)
+
+        def h(p):
+            return float(k @ _phi(p))
+
+        def dh(p):
+            return float(k @ _dphi(p))
+
+        if cfg.compass_offset_captured:
+            psi0 = o - a  # Newton on g(p) = p + h(p) - (o - a)
+            for _ in range(50):
+                step = (psi0 + h(psi0) - (o - a)) / (1.0 + dh(psi0))
+                psi0 -= step
+                if abs(step) < 1e-16:
+                    break
+            psi = psi0 - (theta_c - self.theta_ref)
+            rho = (1.0 + dh(psi)) / (1.0 + dh(psi0))
+            f = theta_c - self.theta_ref + h(psi0) - h(psi) + a
+            f_c = rho * _phi(psi0) - _phi(psi)
+        else:
+            psi = o - a - theta_c
+            rho = 1.0 + dh(psi)
+            f = a + theta_c - h(psi)
+            f_c = -_phi(psi)
+        H = np.zeros(self.n)
+        H[2] = 1.0 + dh(psi)
+        H[N] = -rho
+        H[N + 1:N + 5] = -f_c
+        H[N + 5] = w * (1.0 + dh(psi))
+        raw = math.radians(noise.compass_residual_std_deg) ** 2
+        R = raw * max(1.0, 2.0 * noise.compass_residual_correlation_time_s / dt)
+        return _wrap(f - compass), H, R, raw
 
     def _dwell(self, dt):
         """The time spent at the present heading over all visits: the reading's dt added to its heading's
@@ -245,15 +333,19 @@ class ReferenceIKF:
         bins[k] += dt
         return sum(bins[(k + j) % len(bins)] for j in range(-4, 5))
 
-    def _compass(self, t, dt, compass):
+    def _compass(self, t, dt, compass, o, age):
         cfg, noise = self.cfg, self.cfg.noise
         sigma = math.radians(noise.compass_std_deg)
-        H = _e(2)
-        var = self._ogc_compass_var(dt)
-        R = var * max(1.0, 2.0 * max(noise.compass_correlation_time_s,
-                                     min(self._dwell(dt), noise.compass_dwell_max_s)) / dt)
-        S, y = self._innovation(H, R, _wrap(self.nav.theta_rad - compass))
-        if y * y / (self.P[2, 2] + var) <= cfg.gate_b_chi2:
+        if self.block:
+            z, H, R, var = self._ogcd_row(dt, compass, o, age)
+        else:
+            H = _e(2)
+            var = self._ogc_compass_var(dt, o, age)
+            R = var * max(1.0, 2.0 * max(noise.compass_correlation_time_s,
+                                         min(self._dwell(dt), noise.compass_dwell_max_s)) / dt)
+            z = _wrap(self.nav.theta_rad - compass)
+        S, y = self._innovation(H, R, z)
+        if y * y / (float(H @ self.P @ H) + var) <= cfg.gate_b_chi2:
             self._apply(H, R, S, y)
             self.state, self.reject_since = "ok", None
             return "applied"

@@ -46,6 +46,45 @@ def test_fast_path_equals_textbook_reference(mode, seed):
         assert ("B", "off") in seen and ("A", "rejected") in seen
 
 
+def _with_deviation_and_timing(seed: int, n: int, offset_deg: float = 23.0):
+    """random_inputs whose compass has a heading-dependent deviation (a one- and a two-cycle term, a few
+    degrees), with each reading's bearing (theta_C = offset - bearing) and its read time (up to 0.15 s
+    before the tick)."""
+    rng = np.random.default_rng(seed + 100)
+    for t, dt, dl, dr, dpsi, comp in random_inputs(seed, n):
+        if comp is None:
+            yield (t, dt, dl, dr, dpsi, None), None, None
+            continue
+        comp = float(wrap_pi(comp + 0.04 * math.sin(comp + 0.7) - 0.02 * math.cos(2 * comp)))
+        yield (t, dt, dl, dr, dpsi, comp), (offset_deg - math.degrees(comp)) % 360.0, t - rng.uniform(0.0, 0.15)
+
+
+@pytest.mark.parametrize("mode", ["ogc", "ogcd"])
+@pytest.mark.parametrize("captured", [True, False])
+def test_the_compass_models_with_bearings_and_read_times_equal_the_reference(mode, captured):
+    """ogc's compass noise and ogcd's block (six more states, update B from the deviation model) against
+    the dense reference, each reading with its bearing and read time as the bridge gives them."""
+    cfg = FilterConfig(mode=mode, compass_offset_captured=captured, compass_offset_deg=23.0)
+    fast = IndirectKalmanFilter(cfg, pose=(0.5, -1.0, 3.0))
+    ref = ReferenceIKF(cfg, pose=(0.5, -1.0, 3.0))
+    seen = set()
+    for inputs, bearing, read_t in _with_deviation_and_timing(1, 900):
+        res = fast.step(*inputs, compass_bearing_deg=bearing, compass_t_s=read_t)
+        outcome = ref.step(*inputs, bearing, read_t)
+        assert dict(res.updates) == outcome
+        seen.update(outcome.items())
+        assert fast.P.shape == ref.P.shape
+        assert _normalised_cov_diff(fast.P, ref.P) < 1e-12
+        for name in ("x_m", "y_m", "theta_rad", "theta_gyro_rad", "eps_r", "eps_l", "b_m", "eps_g",
+                     "bias_g_rad_s"):
+            assert getattr(fast.nav, name) == pytest.approx(getattr(ref.nav, name), abs=1e-12, rel=0)
+        if mode == "ogcd":
+            np.testing.assert_allclose(fast.extra, ref.c, rtol=0, atol=1e-12)
+    assert seen >= {("B", "applied"), ("B", "rejected"), ("B", "reset")}
+    if mode == "ogcd":  # the block learnt something: the coefficients moved off their prior
+        assert np.abs(fast.extra[1:5]).max() > 1e-3
+
+
 def test_covariance_stays_symmetric_positive_definite():
     f = IndirectKalmanFilter(FilterConfig(mode="ogc"))
     for inputs in random_inputs(3, 1500):
