@@ -108,9 +108,10 @@ def test_summary_names_the_worst_run():
 @pytest.mark.slow
 def test_the_papers_robot_ends_where_the_papers_did_for_odometry(tmp_path):
     """The paper: odometry 43.6 cm off, estimate - truth (24.4, -36.1) cm; og 15.1 cm, (8.7, -12.4) cm.
-    Asserted as measured (seed 1; README): odometry within a factor 1.5 and the same direction; og in the
-    same direction but about half as far off (our og splits the turning discrepancy better than the
-    paper's filter did: docs/paper-experiment.md). Flip the og check if a change brings it to the paper's."""
+    Asserted as measured (seed 1; README): odometry within a factor 1.5 and in the paper's direction; og in
+    the paper's direction but short of it (10.1 cm on seed 1, 8.0 cm the median of seeds 1-10: the fit of
+    Table 1's values cannot take it further, docs/paper-experiment.md). Tighten the og check if a change
+    brings it to the paper's."""
     png = tmp_path / "paper.png"
     r = _cli("simulate", "--errors", "paper", "--plot", str(png), "--json", "--modes", "odometry,og")
     assert r.returncode == 0, r.stderr
@@ -119,4 +120,12 @@ def test_the_papers_robot_ends_where_the_papers_did_for_odometry(tmp_path):
     odo = summary["modes"]["odometry"]["final_error_m"]["median"]
     og = summary["modes"]["og"]["final_error_m"]["median"]
     assert 0.436 / 1.5 <= odo <= 0.436 * 1.5, odo
-    assert 0.04 < og < 0.151, og  # the paper's 15.1 cm is not reached (see the docstring)
+    assert 0.06 < og < 0.151, og  # the paper's 15.1 cm is not reached (see the docstring)
+    table = summary["paper"]  # the paper's figures beside ours
+    for mode, paper_xy in (("odometry", (24.4, -36.1)), ("og", (8.7, -12.4))):
+        row = table[mode]
+        assert row["paper_xy_cm"] == list(paper_xy)
+        assert row["ours_cm"] == pytest.approx(100 * summary["modes"][mode]["final_error_m"]["median"])
+        turn = math.degrees(math.atan2(row["ours_xy_cm"][1], row["ours_xy_cm"][0])
+                            - math.atan2(paper_xy[1], paper_xy[0]))
+        assert abs(turn) < 10.0, (mode, row)  # the paper's direction

@@ -269,6 +269,10 @@ def summarize(results: Sequence[RunResult]) -> dict[str, Any]:
                               # the run that ended worst (with --errors table1-corners: which corner)
                               "worst": None if worst is None else {"seed": rs[worst].spec.seed,
                                                                    "errors": rs[worst].spec.errors}},
+            # the final error's mean x and y (estimate - truth): its direction, as the paper reports it
+            "final_error_xy_m": {"mean": [float(np.nanmean([m["final_error_xy_m"][k] for m in ms]))
+                                          if ms and all("final_error_xy_m" in m for m in ms) else math.nan
+                                          for k in (0, 1)]},
             "heading_rmse_deg": {"median": _pct(hr, 50), "p90": _pct(hr, 90)},
             "nees": {"mean": float(np.mean(nees)), "bounds": [lo, hi],
                      "inside": bool(lo <= float(np.mean(nees)) <= hi),

@@ -5,6 +5,7 @@ from __future__ import annotations
 import csv
 import dataclasses
 import json
+import math
 import os
 import sys
 from pathlib import Path
@@ -37,6 +38,24 @@ N_CORNERS = 32
 CORNER_PARAMS = ("eps_l", "eps_r", "b_m", "eps_g", "bias_g")
 
 
+#: the paper's final position errors (its Section 6: one lap of the rectangle), estimate - truth, cm
+PAPER_FINAL_XY_CM = {"odometry": (24.4, -36.1), "og": (8.7, -12.4)}
+
+
+def paper_table(summary: dict[str, Any]) -> dict[str, Any]:
+    """``--errors paper``: per mode the paper's final error beside ours (the mean x, y over the runs and the
+    median distance), and ours / the paper's where it has one."""
+    out = {}
+    for mode, m in summary["modes"].items():
+        ours = m["final_error_m"]["median"] * 100.0
+        xy = [v * 100.0 for v in m.get("final_error_xy_m", {}).get("mean", [math.nan, math.nan])]
+        paper = PAPER_FINAL_XY_CM.get(mode)
+        norm = math.hypot(*paper) if paper else None
+        out[mode] = {"paper_xy_cm": list(paper) if paper else None, "paper_cm": norm, "ours_xy_cm": xy,
+                     "ours_cm": ours, "ratio": ours / norm if norm else None}
+    return out
+
+
 def corner_label(errors: str | None) -> str:
     """``table1-corner-6`` -> ``corner 6 (high: eps_r, b_m)``."""
     if not errors or not errors.startswith("table1-corner-"):
@@ -55,6 +74,13 @@ def format_summary(summary: dict[str, Any]) -> str:
         fe, hr, ne = m["final_error_m"], m["heading_rmse_deg"], m["nees"]
         lines.append(f"{mode:9} {fe['median'] * 100:14.1f} cm {fe['p90'] * 100:5.1f} cm {hr['median']:13.2f} deg "
                      f"{hr['p90']:5.2f} {ne['mean']:10.2f}   [{ne['bounds'][0]:.2f}, {ne['bounds'][1]:.2f}]")
+    if "paper" in summary:
+        lines.append("the paper's robot, final position error estimate - truth (cm; ours: mean x, y and median):")
+        for mode, row in summary["paper"].items():
+            ours = f"({row['ours_xy_cm'][0]:+.1f}, {row['ours_xy_cm'][1]:+.1f}) {row['ours_cm']:5.1f}"
+            paper = (f"({row['paper_xy_cm'][0]:+.1f}, {row['paper_xy_cm'][1]:+.1f}) {row['paper_cm']:5.1f}"
+                     f"   ours / paper {row['ratio']:.2f}" if row["paper_xy_cm"] else "-")
+            lines.append(f"  {mode:9} ours {ours}   paper {paper}")
     if summary.get("errors") == "table1-corners":
         lines.append("worst corner per mode (final position error):")
         for mode, m in summary["modes"].items():
@@ -183,6 +209,8 @@ def simulate_command(args: Any, cfg: BridgeConfig) -> int:
             json.dump(json_safe(summary), fh, indent=2, allow_nan=False)
     if corners:
         summary["errors"] = "table1-corners"
+    if args.errors == "paper":
+        summary["paper"] = paper_table(summary)
     if args.plot and first is not None:
         from firmware_bridge.plotting import plot_run
 
