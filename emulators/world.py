@@ -79,24 +79,21 @@ TABLE1_RANGES: dict[str, tuple[float, float]] = {
 TABLE1_PAPER_KEYS = ("eps_left", "eps_right", "wheelbase_error_m", "gyro_scale_error", "gyro_bias_rad_s")
 
 #: The paper's own robot: the values inside Table 1 that its experiment implies (docs/paper-experiment.md).
-#: Its odometry ended 43.6 cm off, estimate - truth = (24.4, -36.1) cm, on the counter-clockwise rectangle
-#: driven on odometry, so the robot truly ended at (-24.4, +36.1) cm: the differential encoder scale and the
-#: wheelbase fit that (an exact kinematic replay of the odometry-perfect rectangle, grid over Table 1)
-#: only in one corner of the box: left scale at its low end, right scale and wheelbase error at their high
-#: ends (-23.3, +36.5 cm, 1.2 cm from the target). The gyro scale error is the one og's final error
-#: (8.7, -12.4) cm points to (a grid of full-stack runs over Table 1's range); the bias is the middle of
-#: its range: the standstill null calibration removes it before the run, whatever it is.
+#: A least-squares fit of all five to the four figures it reports, its final error (estimate - truth) of
+#: odometry (24.4, -36.1) cm and of og (8.7, -12.4) cm, in x and y: full-stack runs of the rectangle, the
+#: mean over seeds 1-3 at every point (common random numbers), a grid over Table 1's box (3 x 3 x 4 x 4 x 2)
+#: and a bounded least-squares refinement (benchmarks/paper_robot_fit.py). The optimum is a corner of the
+#: box: left scale at its low end, right scale, wheelbase error and gyro scale at their high ends, which
+#: puts odometry at (23.8, -35.8) cm and og at (4.7, -7.7) cm (residual 6.2 cm, all of it og's). The bias
+#: is not identifiable (the standstill null calibration removes it before the run: the fit moves by
+#: 0.04 cm over its range), so it is the middle of its range.
 PAPER_ERRORS: dict[str, float] = {
-    "eps_left": -0.0037,
+    "eps_left": TABLE1_RANGES["eps_left"][0],  # -0.0038
     "eps_right": TABLE1_RANGES["eps_right"][1],  # +0.0010
     "wheelbase_error_m": TABLE1_RANGES["wheelbase_error_m"][1],  # 9 mm
     "gyro_scale_error": TABLE1_RANGES["gyro_scale_error"][1],  # +0.0078
     "gyro_bias_rad_s": 0.5 * sum(TABLE1_RANGES["gyro_bias_rad_s"]),  # 0.0017 rad/s
 }
-# (the gyro grid, 3 seeds each, og's final error estimate - truth: eps_g 0 -> (-0.3, +1.9) cm, 0.004 ->
-# (+1.9, -2.4), 0.0078 -> (+4.1, -6.7); a negative scale error (the other reading of the printed ratio)
-# turns it the other way, (-4.7, +11.5) at -0.0078: only the top of Table 1's range points where the paper's
-# does, and even there our og ends about half as far off as the paper's; see docs/paper-experiment.md)
 
 
 @dataclass(frozen=True, slots=True)
