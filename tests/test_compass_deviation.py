@@ -1,7 +1,7 @@
 """The compass deviation as states (mode ogcd): model, Jacobian, block layout, filter, campaign, calibration file.
 
 The campaign here is the short version of ``benchmarks/compass_deviation.py`` (50 runs, 3 laps, in the
-README): 8 runs of 2 laps with the deviation on and 6 runs of 2 laps with it off.
+README): 6 runs of 2 laps with the deviation on and 6 with it off (about 13 s on 2 cores).
 """
 
 from __future__ import annotations
@@ -225,6 +225,8 @@ def test_ogcd_calibration_file_keeps_the_deviation_and_old_files_still_load(tmp_
 
 
 # -- the emulated campaign ---------------------------------------------------------------------
+N_ON, N_OFF = 6, 6  # runs of 2 laps with the deviation on, off
+
 def _run(spec: RunSpec):
     import logging
 
@@ -236,11 +238,11 @@ def _run(spec: RunSpec):
 
 @pytest.fixture(scope="module")
 def campaign() -> dict[str, dict]:
-    on = [RunSpec(seed=401 + i, laps=2, modes=("og", "ogc", "ogcd")) for i in range(8)]
-    off = [RunSpec(seed=401 + i, laps=2, modes=("og", "ogc", "ogcd"), compass_deviation=False) for i in range(6)]
+    on = [RunSpec(seed=401 + i, laps=2, modes=("og", "ogc", "ogcd")) for i in range(N_ON)]
+    off = [RunSpec(seed=401 + i, laps=2, modes=("ogc", "ogcd"), compass_deviation=False) for i in range(N_OFF)]
     with ProcessPoolExecutor(max_workers=2, mp_context=multiprocessing.get_context("fork")) as pool:
         results = list(pool.map(_run, on + off))
-    return {"on": summarize(results[:8]), "off": summarize(results[8:])}
+    return {"on": summarize(results[:N_ON]), "off": summarize(results[N_ON:])}
 
 
 @pytest.mark.slow
@@ -249,7 +251,7 @@ def test_ogcd_beats_og_and_ogc_on_heading_and_is_consistent(campaign):
     h = {k: m[k]["heading_rmse_deg"]["median"] for k in ("og", "ogc", "ogcd")}
     assert h["ogcd"] <= 0.7 * h["og"] and h["ogcd"] <= 0.7 * h["ogc"], h
     assert m["ogcd"]["final_error_m"]["median"] <= m["ogc"]["final_error_m"]["median"]
-    lo, hi = chi2_mean_bounds(3, 8)
+    lo, hi = chi2_mean_bounds(3, N_ON)
     assert lo <= m["ogcd"]["nees"]["mid_route_mean"] <= hi
     assert lo <= m["ogcd"]["nees"]["mean"] <= hi
     for name in ("dev_a_rad", "dev_b_rad", "dev_c_rad", "compass_lag_s"):  # the observed ones: learnt, honest

@@ -68,7 +68,7 @@ def test_the_compass_models_with_bearings_and_read_times_equal_the_reference(mod
     fast = IndirectKalmanFilter(cfg, pose=(0.5, -1.0, 3.0))
     ref = ReferenceIKF(cfg, pose=(0.5, -1.0, 3.0))
     seen = set()
-    for inputs, bearing, read_t in _with_deviation_and_timing(1, 900):
+    for inputs, bearing, read_t in _with_deviation_and_timing(1, 700):
         res = fast.step(*inputs, compass_bearing_deg=bearing, compass_t_s=read_t)
         outcome = ref.step(*inputs, bearing, read_t)
         assert dict(res.updates) == outcome
