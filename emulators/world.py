@@ -54,6 +54,8 @@ from firmware_bridge.runtime.clock import Clock, TimerHandle
 
 __all__ = [
     "TABLE1_RANGES",
+    "TABLE1_PAPER_KEYS",
+    "PAPER_ERRORS",
     "SystematicErrors",
     "NonSystematicErrors",
     "GyroErrorParams",
@@ -75,6 +77,25 @@ TABLE1_RANGES: dict[str, tuple[float, float]] = {
     "compass_offset_deg": (-3.0, 3.0),  # assumption, not in the paper
     "compass_deviation_amp_deg": (0.0, 3.0),  # assumption, not in the paper
     "compass_deviation_phase_deg": (0.0, 360.0),  # assumption, not in the paper
+}
+#: the five of Table 1's parameters (in TABLE1_RANGES order) whose 2^5 = 32 corners ``SystematicErrors.corner`` takes
+TABLE1_PAPER_KEYS = ("eps_left", "eps_right", "wheelbase_error_m", "gyro_scale_error", "gyro_bias_rad_s")
+
+#: The paper's own robot: the values inside Table 1 that its experiment implies (docs/paper-experiment.md).
+#: A least-squares fit of all five to the four figures it reports, its final error (estimate - truth) of
+#: odometry (24.4, -36.1) cm and of og (8.7, -12.4) cm, in x and y: full-stack runs of the rectangle, the
+#: mean over seeds 1-3 at every point (common random numbers), a grid over Table 1's box (3 x 3 x 4 x 4 x 2)
+#: and a bounded least-squares refinement (benchmarks/paper_robot_fit.py). The optimum is a corner of the
+#: box: left scale at its low end, right scale, wheelbase error and gyro scale at their high ends, which
+#: puts odometry at (23.8, -35.8) cm and og at (4.7, -7.7) cm (residual 6.2 cm, all of it og's). The bias
+#: is not identifiable (the standstill null calibration removes it before the run: the fit moves by
+#: 0.04 cm over its range), so it is the middle of its range.
+PAPER_ERRORS: dict[str, float] = {
+    "eps_left": TABLE1_RANGES["eps_left"][0],  # -0.0038
+    "eps_right": TABLE1_RANGES["eps_right"][1],  # +0.0010
+    "wheelbase_error_m": TABLE1_RANGES["wheelbase_error_m"][1],  # 9 mm
+    "gyro_scale_error": TABLE1_RANGES["gyro_scale_error"][1],  # +0.0078
+    "gyro_bias_rad_s": 0.5 * sum(TABLE1_RANGES["gyro_bias_rad_s"]),  # 0.0017 rad/s
 }
 
 
@@ -98,6 +119,9 @@ class SystematicErrors:
     compass_offset_deg: float = 0.0
     compass_deviation_amp_deg: float = 0.0
     compass_deviation_phase_deg: float = 0.0
+    # two-cycle (soft-iron) deviation: not drawn from Table 1 (0 unless set), see the module docstring
+    compass_deviation2_amp_deg: float = 0.0
+    compass_deviation2_phase_deg: float = 0.0
 
     @classmethod
     def none(cls) -> SystematicErrors:
@@ -105,15 +129,37 @@ class SystematicErrors:
         return cls()
 
     @classmethod
+    def paper(cls, rng: np.random.Generator) -> SystematicErrors:
+        """The paper's robot (:data:`PAPER_ERRORS`); the compass's errors drawn as :meth:`draw` draws them."""
+        from dataclasses import replace
+
+        return replace(cls.draw(rng), **PAPER_ERRORS)
+
+    @classmethod
+    def corner(cls, index: int, rng: np.random.Generator) -> SystematicErrors:
+        """Corner ``index`` (0..31) of Table 1's box: bit k of ``index`` puts parameter k of
+        :data:`TABLE1_PAPER_KEYS` at its high end (else its low end); the compass's errors drawn as :meth:`draw` draws them."""
+        from dataclasses import replace
+
+        if not (isinstance(index, int) and 0 <= index < 2 ** len(TABLE1_PAPER_KEYS)):
+            raise ValueError(f"corner index must be 0..{2 ** len(TABLE1_PAPER_KEYS) - 1}, got {index!r}")
+        values = {key: TABLE1_RANGES[key][(index >> k) & 1] for k, key in enumerate(TABLE1_PAPER_KEYS)}
+        return replace(cls.draw(rng), **values)
+
+    @classmethod
     def draw(cls, rng: np.random.Generator) -> SystematicErrors:
-        """Draw every error uniformly inside :data:`TABLE1_RANGES` (in field order)."""
+        """Draw every error uniformly inside :data:`TABLE1_RANGES` (in its order; the two-cycle deviation is 0)."""
         values = {name: float(rng.uniform(low, high)) for name, (low, high) in TABLE1_RANGES.items()}
         return cls(**values)
 
     def compass_error_deg(self, true_bearing_deg: float) -> float:
-        """Offset plus one-cycle deviation, in degrees, to add to the true bearing."""
-        return self.compass_offset_deg + self.compass_deviation_amp_deg * math.sin(
+        """Offset plus one-cycle (and two-cycle) deviation, in degrees, to add to the true bearing."""
+        out = self.compass_offset_deg + self.compass_deviation_amp_deg * math.sin(
             math.radians(true_bearing_deg + self.compass_deviation_phase_deg))
+        if self.compass_deviation2_amp_deg:
+            out += self.compass_deviation2_amp_deg * math.sin(
+                math.radians(2.0 * true_bearing_deg + self.compass_deviation2_phase_deg))
+        return out
 
     def gyro_error_params(self) -> GyroErrorParams:
         return GyroErrorParams(1.0 + self.gyro_scale_error, self.gyro_bias_rad_s)
@@ -212,10 +258,19 @@ class WorldParams:
             raise ValueError(f"truth_record_period_s must be > 0, got {self.truth_record_period_s!r}")
 
     @classmethod
-    def paper(cls, seed: int = 0, **overrides: object) -> WorldParams:
-        """Systematic errors drawn inside Table 1 from ``seed``, typical slip and bumps."""
+    def paper(cls, seed: int = 0, *, errors: str = "table1", **overrides: object) -> WorldParams:
+        """Systematic errors from ``seed``, typical slip and bumps: ``errors`` "table1" draws them inside
+        Table 1, "paper" takes the paper's robot (:data:`PAPER_ERRORS`), "table1-corner-K" corner K."""
         rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(0,)))
-        values: dict[str, object] = {"systematic": SystematicErrors.draw(rng),
+        if errors == "table1":
+            systematic = SystematicErrors.draw(rng)
+        elif errors == "paper":
+            systematic = SystematicErrors.paper(rng)
+        elif errors.startswith("table1-corner-") and errors[len("table1-corner-"):].isdigit():
+            systematic = SystematicErrors.corner(int(errors[len("table1-corner-"):]), rng)
+        else:
+            raise ValueError(f"errors must be 'table1', 'paper' or 'table1-corner-K', got {errors!r}")
+        values: dict[str, object] = {"systematic": systematic,
                                      "nonsystematic": NonSystematicErrors.typical(), "seed": seed}
         values.update(overrides)
         return cls(**values)  # type: ignore[arg-type]

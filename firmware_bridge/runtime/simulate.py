@@ -66,8 +66,9 @@ class RunSpec:
     seed: int = 1
     modes: tuple[str, ...] = MODES
     laps: int = 1
-    errors: str = "table1"
+    errors: str = "table1"  # table1 | none | paper | table1-corner-K (emulators.rig.RigOptions)
     nonsystematic: bool = True
+    compass_deviation: bool = True  # False: the emulated compass without its heading-dependent deviation
     compass_noise_deg: float = 1.0
     gyro_noise_density_deg_s_rthz: float = 0.05  # the emulated gyro's white rate noise (issue 16: tune's truth)
     floor: str = "default"  # the world's slip and bumps (emulators.world.FLOORS): "default", "slippery"
@@ -113,6 +114,7 @@ def simulate_run(spec: RunSpec, *, on_record: Callable[[dict[str, Any]], None] |
     clock = SimClock()
     rig = plugin.build_rig(clock, plugin.RigOptions(seed=spec.seed, errors=spec.errors,
                                                     nonsystematic=spec.nonsystematic,
+                                                    compass_deviation=spec.compass_deviation,
                                                     compass_noise_deg=spec.compass_noise_deg,
                                                     gyro_noise_density_deg_s_rthz=spec.gyro_noise_density_deg_s_rthz,
                                                     robot_name=cfg.emulation.robot_name,
@@ -144,6 +146,9 @@ def simulate_run(spec: RunSpec, *, on_record: Callable[[dict[str, Any]], None] |
                             capture=capture, calibration=calibration)
     if on_station is not None:  # e.g. the ROS sinks subscribe to the samples (issue 15)
         on_station(station)
+    compass_track: list[tuple[float, float]] = []  # (t, heading) of every reading, for the plots
+    if spec.keep_trajectories and station.compass_feed is not None:
+        station.compass_feed.add_listener(lambda c: compass_track.append((c.t_s, c.heading_rad)))
     try:
         station.start_simulated(capture=capture)
         mission = route_mission(spec.route, laps=spec.laps, seed=spec.seed)  # seed: the random route
@@ -161,7 +166,8 @@ def simulate_run(spec: RunSpec, *, on_record: Callable[[dict[str, Any]], None] |
         if capture is not None:
             capture.close()
     truth = rig.truth_array()
-    truth_cal = rig.true_calibration()
+    offset = station.startup.compass_offset_deg if station.startup is not None else None
+    truth_cal = rig.true_calibration(compass_offset_deg=offset if cfg.compass.heading_offset_deg == "auto" else None)
     cal = station.null_calibration
     if cal is not None and cal.accepted and station.gyro_source is not None:
         # the start-up null calibration removed part of the bias: the filter sees only the residual
@@ -202,13 +208,16 @@ def simulate_run(spec: RunSpec, *, on_record: Callable[[dict[str, Any]], None] |
             "heading_rmse_deg": float(math.degrees(math.sqrt(float(np.mean(dth ** 2))))),
             "nees": nees,
             "nees_mid": nees_mid,
-            "calibration": {k: {"estimate": calib[k], "sigma": sigma[k], "truth": truth_cal[k]}
-                            for k in CALIBRATION_NAMES},
+            # the five parameters, and the mode's block states (ogcd: the deviation coefficients)
+            "calibration": {k: {"estimate": calib[k], "sigma": sigma[k], "truth": truth_cal.get(k, math.nan)}
+                            for k in calib},
         }
         if spec.keep_trajectories:
             trajectories[mode] = np.column_stack([t, x, y, th])
     if spec.keep_trajectories:
         trajectories["truth"] = truth[:, :4]
+        if compass_track:
+            trajectories["compass"] = np.array(compass_track)  # (t, theta_C) of each reading
     return RunResult(spec, float(clock.now()), truth_cal, metrics, trajectories, counts)
 
 
@@ -256,13 +265,25 @@ def summarize(results: Sequence[RunResult]) -> dict[str, Any]:
     lo, hi = chi2_mean_bounds(3, n)
     modes: dict[str, Any] = {}
     for mode in spec.modes:
-        ms = [r.metrics[mode] for r in results if mode in r.metrics]
+        rs = [r for r in results if mode in r.metrics]
+        ms = [r.metrics[mode] for r in rs]
         fe = [m["final_error_m"] for m in ms]
         hr = [m["heading_rmse_deg"] for m in ms]
         nees = [m["nees"] for m in ms]
         nees_mid = [m.get("nees_mid", math.nan) for m in ms]
+        finite = [i for i, v in enumerate(fe) if math.isfinite(v)]
+        worst = max(finite, key=lambda i: fe[i]) if finite else None
         entry: dict[str, Any] = {
-            "final_error_m": {"median": _pct(fe, 50), "p90": _pct(fe, 90), "mean": float(np.nanmean(fe))},
+            "final_error_m": {"median": _pct(fe, 50), "p90": _pct(fe, 90), "mean": float(np.nanmean(fe)),
+                              "rms": float(np.sqrt(np.nanmean(np.square(fe)))),
+                              "max": fe[worst] if worst is not None else math.nan,
+                              # the run that ended worst (with --errors table1-corners: which corner)
+                              "worst": None if worst is None else {"seed": rs[worst].spec.seed,
+                                                                   "errors": rs[worst].spec.errors}},
+            # the final error's mean x and y (estimate - truth): its direction, as the paper reports it
+            "final_error_xy_m": {"mean": [float(np.nanmean([m["final_error_xy_m"][k] for m in ms]))
+                                          if ms and all("final_error_xy_m" in m for m in ms) else math.nan
+                                          for k in (0, 1)]},
             "heading_rmse_deg": {"median": _pct(hr, 50), "p90": _pct(hr, 90)},
             "nees": {"mean": float(np.mean(nees)), "bounds": [lo, hi],
                      "inside": bool(lo <= float(np.mean(nees)) <= hi),
@@ -270,7 +291,9 @@ def summarize(results: Sequence[RunResult]) -> dict[str, Any]:
                      "mid_route_inside": bool(lo <= float(np.mean(nees_mid)) <= hi)},
             "calibration": {},
         }
-        for k in CALIBRATION_NAMES:
+        names = list(CALIBRATION_NAMES) + [k for k in (ms[0].get("calibration", {}) if ms else {})
+                                           if k not in CALIBRATION_NAMES]
+        for k in names:
             est = np.array([m["calibration"][k]["estimate"] for m in ms if "calibration" in m])
             sig = np.array([m["calibration"][k]["sigma"] for m in ms if "calibration" in m])
             tru = np.array([m["calibration"][k]["truth"] for m in ms if "calibration" in m])
@@ -283,5 +306,5 @@ def summarize(results: Sequence[RunResult]) -> dict[str, Any]:
                 "normalized_rms": float(np.sqrt(np.mean((err / np.where(sig > 0, sig, np.nan)) ** 2))),
             }
         modes[mode] = entry
-    return {"route": spec.route, "runs": n, "seeds": [r.spec.seed for r in results],
+    return {"route": spec.route, "runs": n, "errors": spec.errors, "seeds": [r.spec.seed for r in results],
             "sim_time_s": float(np.mean([r.sim_time_s for r in results])), "modes": modes}

@@ -5,6 +5,7 @@ from __future__ import annotations
 import csv
 import dataclasses
 import json
+import math
 import os
 import sys
 from pathlib import Path
@@ -32,21 +33,68 @@ def _emulated(cfg: BridgeConfig, gyro_source: str | None) -> BridgeConfig:
                        accel=dataclasses.replace(cfg.accel, transport="emu:i2c"))
 
 
+#: the corners of Table 1's box (emulators.world.SystematicErrors.corner): bit k of the corner's number
+#: puts parameter k (emulators.world.TABLE1_PAPER_KEYS order) at its high end
+N_CORNERS = 32
+CORNER_PARAMS = ("eps_l", "eps_r", "b_m", "eps_g", "bias_g")
+
+
+#: the paper's final position errors (its Section 6: one lap of the rectangle), estimate - truth, cm
+PAPER_FINAL_XY_CM = {"odometry": (24.4, -36.1), "og": (8.7, -12.4)}
+
+
+def paper_table(summary: dict[str, Any]) -> dict[str, Any]:
+    """``--errors paper``: per mode the paper's final error beside ours (the mean x, y over the runs and the
+    median distance), and ours / the paper's where it has one."""
+    out = {}
+    for mode, m in summary["modes"].items():
+        ours = m["final_error_m"]["median"] * 100.0
+        xy = [v * 100.0 for v in m.get("final_error_xy_m", {}).get("mean", [math.nan, math.nan])]
+        paper = PAPER_FINAL_XY_CM.get(mode)
+        norm = math.hypot(*paper) if paper else None
+        out[mode] = {"paper_xy_cm": list(paper) if paper else None, "paper_cm": norm, "ours_xy_cm": xy,
+                     "ours_cm": ours, "ratio": ours / norm if norm else None}
+    return out
+
+
+def corner_label(errors: str | None) -> str:
+    """``table1-corner-6`` -> ``corner 6 (high: eps_r, b_m)``."""
+    if not errors or not errors.startswith("table1-corner-"):
+        return str(errors)
+    k = int(errors.rsplit("-", 1)[1])
+    high = [name for bit, name in enumerate(CORNER_PARAMS) if (k >> bit) & 1]
+    return f"corner {k} (high: {', '.join(high) or 'none'}; the others low)"
+
+
 def format_summary(summary: dict[str, Any]) -> str:
-    lines = [f"route {summary['route']}, {summary['runs']} run(s), {summary['sim_time_s']:.1f} s simulated each",
+    lines = [f"route {summary['route']}, {summary['runs']} run(s), {summary['sim_time_s']:.1f} s simulated each"
+             + (f", errors {summary['errors']}" if summary.get("errors", "table1") != "table1" else ""),
              f"{'mode':9} {'final err median':>17} {'p90':>8} {'heading RMSE med':>17} {'p90':>7} "
              f"{'NEES mean':>10} {'95% band':>15}"]
     for mode, m in summary["modes"].items():
         fe, hr, ne = m["final_error_m"], m["heading_rmse_deg"], m["nees"]
         lines.append(f"{mode:9} {fe['median'] * 100:14.1f} cm {fe['p90'] * 100:5.1f} cm {hr['median']:13.2f} deg "
                      f"{hr['p90']:5.2f} {ne['mean']:10.2f}   [{ne['bounds'][0]:.2f}, {ne['bounds'][1]:.2f}]")
-    for mode in ("og", "ogc"):
+    if "paper" in summary:
+        lines.append("the paper's robot, final position error estimate - truth (cm; ours: mean x, y and median):")
+        for mode, row in summary["paper"].items():
+            ours = f"({row['ours_xy_cm'][0]:+.1f}, {row['ours_xy_cm'][1]:+.1f}) {row['ours_cm']:5.1f}"
+            paper = (f"({row['paper_xy_cm'][0]:+.1f}, {row['paper_xy_cm'][1]:+.1f}) {row['paper_cm']:5.1f}"
+                     f"   ours / paper {row['ratio']:.2f}" if row["paper_xy_cm"] else "-")
+            lines.append(f"  {mode:9} ours {ours}   paper {paper}")
+    if summary.get("errors") == "table1-corners":
+        lines.append("worst corner per mode (final position error):")
+        for mode, m in summary["modes"].items():
+            w = m["final_error_m"].get("worst") or {}
+            lines.append(f"  {mode:9} {m['final_error_m']['max'] * 100:6.1f} cm  at {corner_label(w.get('errors'))}")
+    for mode in ("og", "ogc", "ogcd"):
         cal = summary["modes"].get(mode, {}).get("calibration")
         if not cal:
             continue
-        lines.append(f"calibration ({mode}): name  estimate  sigma  truth  (medians over runs; rmse)")
+        lines.append(f"calibration ({mode}): name  estimate  sigma  truth  (medians over runs; rmse; nrms)")
         for name, c in cal.items():
-            lines.append(f"  {name:13} {c['estimate']:+.5f} {c['sigma']:.5f} {c['truth']:+.5f}  rmse {c['rmse']:.5f}")
+            lines.append(f"  {name:13} {c['estimate']:+.5f} {c['sigma']:.5f} {c['truth']:+.5f}  rmse {c['rmse']:.5f}"
+                         f"  nrms {c['normalized_rms']:.2f}")
     return "\n".join(lines)
 
 
@@ -114,13 +162,17 @@ def simulate_command(args: Any, cfg: BridgeConfig) -> int:
 
     cfg = _emulated(cfg, args.gyro_source)
     laps = args.laps if args.laps is not None else 1
-    specs = [RunSpec(route=args.route, seed=args.seed + i, modes=tuple(args.modes), laps=laps,
-                     errors=args.errors, nonsystematic=not args.no_slip, compass_noise_deg=args.compass_noise_deg,
+    corners = args.errors == "table1-corners"  # one run per corner of Table 1's box, all on one seed
+    n_runs = N_CORNERS if corners else args.runs
+    specs = [RunSpec(route=args.route, seed=args.seed if corners else args.seed + i, modes=tuple(args.modes),
+                     laps=laps, errors=f"table1-corner-{i}" if corners else args.errors,
+                     nonsystematic=not args.no_slip, compass_noise_deg=args.compass_noise_deg,
+                     compass_deviation=not getattr(args, "no_compass_deviation", False),
                      gyro_noise_density_deg_s_rthz=getattr(args, "gyro_noise_deg_s_rthz", 0.05),
                      floor=getattr(args, "floor", "default"),
                      config=cfg, capture_path=args.capture if i == 0 else None,
                      keep_trajectories=bool(args.plot or args.out) and i == 0)
-             for i in range(args.runs)]
+             for i in range(n_runs)]
     plain = config_to_plain(cfg)
     if plain["calibration"]["file"]:  # opened by the workers, whose folder is not this one
         plain["calibration"]["file"] = os.path.abspath(plain["calibration"]["file"])
@@ -157,6 +209,10 @@ def simulate_command(args: Any, cfg: BridgeConfig) -> int:
         _write_run(out_dir, first, first_records)
         with atomic_write(out_dir / "summary.json", encoding="utf-8") as fh:
             json.dump(json_safe(summary), fh, indent=2, allow_nan=False)
+    if corners:
+        summary["errors"] = "table1-corners"
+    if args.errors == "paper":
+        summary["paper"] = paper_table(summary)
     if args.plot and first is not None:
         from firmware_bridge.plotting import plot_run
 
