@@ -333,3 +333,23 @@ def test_benchmark_project_and_filterpy_agree():
     assert r["max_diff"] < 1e-12 and r["filterpy_us"] > 0 and r["ratio"] > 0
     rows = bench.bench_batched((1, 4), 5)
     assert [row["n"] for row in rows] == [1, 4] and all(row["steps_per_s"] > 0 for row in rows)
+
+
+def test_heading_dwell_is_the_window_sum_everywhere_including_across_zero():
+    """ogc's dwell (model.HeadingDwell): the time at headings within the window, bin by bin as written
+    out here, whether the window lies inside the histogram or wraps past 0 / 2 pi."""
+    import math as _m
+
+    from firmware_bridge.estimation.model import HeadingDwell
+
+    d = HeadingDwell(_m.radians(9.0))
+    n, w = len(d.bins), HeadingDwell.WINDOW
+    fine = _m.radians(9.0) / w
+    visits = [0.0, 0.5 * fine, 2 * _m.pi - 0.5 * fine, 1.0, 3.0, 2 * _m.pi - 3 * fine, 1.0 + fine, 7 * fine]
+    expect_bins = [0.0] * n
+    for k, theta in enumerate(visits):
+        dt = 0.1 * (k + 1)
+        b = int((theta % (2 * _m.pi)) // fine) % n
+        expect_bins[b] += dt
+        expect = sum(expect_bins[(b - w // 2 + j) % n] for j in range(w))
+        assert d.update(theta, dt) == expect

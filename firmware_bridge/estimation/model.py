@@ -285,8 +285,10 @@ class HeadingDwell:
         n = len(bins)
         k = self.index(theta_rad)
         bins[k] += dt_s
-        half = self.WINDOW // 2
-        return sum(bins[(k + j) % n] for j in range(-half, half + 1))
+        start = k - self.WINDOW // 2
+        if 0 <= start and start + self.WINDOW <= n:  # the window inside the histogram: one slice, same order
+            return sum(bins[start:start + self.WINDOW])
+        return sum(bins[(start + j) % n] for j in range(self.WINDOW))
 
 
 def compass_inflation(noise: NoiseConfig, dt_s: float, dwell_s: float = 0.0) -> float:
