@@ -20,6 +20,8 @@ import uuid
 from dataclasses import dataclass, field
 from typing import Any
 
+import numpy as np
+
 from emulators.ads1115 import Ads1115Emulator
 from emulators.adxl345 import Adxl345Emulator, WorldAccelSource
 from emulators.can_adc_node import CanAdcNode
@@ -42,7 +44,9 @@ class RigOptions:
     """What can vary between emulated runs."""
 
     seed: int = 1
-    errors: str = "table1"  # "table1" (systematic errors drawn inside Table 1) or "none"
+    #: "table1" (systematic errors drawn inside Table 1), "paper" (the paper's robot, world.PAPER_ERRORS),
+    #: "table1-corner-K" (corner K of Table 1's box, 0..31) or "none"
+    errors: str = "table1"
     nonsystematic: bool = True  # slip and bumps
     compass_noise_deg: float = 1.0  # white noise of one reading (assumption; CMPS03 accuracy 3-4 deg)
     gyro_noise_density_deg_s_rthz: float = 0.05
@@ -56,6 +60,7 @@ class RigOptions:
     #: (None: lazy on a real clock, stepped on a SimClock, whose runs are pinned)
     gyro_lazy: bool | None = None
     systematic: SystematicErrors | None = None  # overrides `errors`
+    compass_deviation: bool = True  # False: the compass's heading-dependent deviation off (its offset stays)
     world_overrides: dict[str, Any] = field(default_factory=dict)
     encoder_packets: bool = True  # False: the controller ignores ENCODER, as AMRISim does
     robot_model: str = "p2dx"  # the robot's SYNC2 subtype, CONFIGpac and SIP units
@@ -70,20 +75,25 @@ class RigOptions:
     floor: str = "default"
 
     def world_params(self) -> WorldParams:
-        if self.errors not in ("table1", "none"):
-            raise ValueError(f"errors must be 'table1' or 'none', got {self.errors!r}")
+        if self.errors not in ("table1", "none", "paper") and not self.errors.startswith("table1-corner-"):
+            raise ValueError(f"errors must be 'table1', 'none', 'paper' or 'table1-corner-K', got {self.errors!r}")
         if self.floor not in FLOORS:
             raise ValueError(f"floor must be one of {', '.join(FLOORS)}, got {self.floor!r}")
         overrides = dict(self.world_overrides)  # another model's wheelbase (the p2dx/p3dx 357 mm stays as it was)
         if abs(model_params(self.robot_model).wheelbase_m - WorldParams().nominal_wheelbase_m) > 1e-3:
             overrides.setdefault("nominal_wheelbase_m", model_params(self.robot_model).wheelbase_m)
-        if self.errors == "table1":
-            params = WorldParams.paper(self.seed, **overrides)
-        else:
+        if self.errors == "none":
             params = WorldParams(seed=self.seed, **overrides)
+        else:  # table1, paper, table1-corner-K (WorldParams.paper checks K)
+            params = WorldParams.paper(self.seed, errors=self.errors, **overrides)
         changes: dict[str, Any] = {}
         if self.systematic is not None:
             changes["systematic"] = self.systematic
+        if not self.compass_deviation:
+            from dataclasses import replace
+
+            changes["systematic"] = replace(changes.get("systematic", params.systematic), compass_deviation_amp_deg=0.0,
+                                            compass_deviation2_amp_deg=0.0)
         if not self.nonsystematic:
             changes["nonsystematic"] = NonSystematicErrors()
         elif self.floor != "default":
@@ -160,8 +170,18 @@ class EmulatedRig:
                                   bias_drift_rad_s_per_s=o.gyro_bias_drift_rad_s_per_s,
                                   seed=o.seed * 7919 + 1, internal_rate_hz=o.gyro_internal_rate_hz,
                                   lazy=lazy, rate_at=self._gyro_input.at)
-        self.compass = Cmps03Emulator(self.world.compass_bearing_deg, clock=clock, noise_deg=o.compass_noise_deg,
-                                      seed=o.seed * 7919 + 2)
+        # the world's compass errors live in the module (so its four-point calibration can act on them)
+        s = self.world.params.systematic
+        # the module's 10 Hz update runs on its own clock: a seeded phase against the host's 10 Hz polls
+        # (in phase, every reading would be fresh; on a robot its age is anywhere in [0, 100 ms))
+        phase_s = 0.1 * float(np.random.default_rng(np.random.SeedSequence(o.seed, spawn_key=(7,))).random())
+        self.compass = Cmps03Emulator(self.world.true_bearing_deg, clock=clock, noise_deg=o.compass_noise_deg,
+                                      first_sample_s=clock.now() + phase_s,
+                                      seed=o.seed * 7919 + 2, offset_deg=s.compass_offset_deg,
+                                      deviation_amp_deg=s.compass_deviation_amp_deg,
+                                      deviation_phase_deg=s.compass_deviation_phase_deg,
+                                      deviation2_amp_deg=s.compass_deviation2_amp_deg,
+                                      deviation2_phase_deg=s.compass_deviation2_phase_deg)
         self.adc = Ads1115Emulator({0: self.gyro.voltage}, clock=clock, vdd_v=5.0)
         self.i2c = EmulatedSMBus(bus=1)
         self.i2c.attach(0x60, self.compass)
@@ -224,11 +244,30 @@ class EmulatedRig:
         self.world.sync()
         return self.world.x_m, self.world.y_m, self.world.theta_rad
 
-    def true_calibration(self) -> dict[str, float]:
-        """The systematic errors in the filter's parameterisation (ikf-model.md)."""
+    def true_calibration(self, compass_offset_deg: float | None = None) -> dict[str, float]:
+        """The systematic errors in the filter's parameterisation (ikf-model.md), and the compass
+        module's deviation now as ogcd's block (estimation/deviation.py): ``dev_b_rad`` .. ``dev_e_rad``
+        in the compass's frame and, given the driver's offset (captured at the start heading),
+        ``dev_a_rad``, that offset's error against the module's noise-free reading at the start."""
+        import math
+
+        from firmware_bridge.estimation.deviation import STATES, from_emulator
+
         s = self.world.params.systematic
-        return {"eps_r": s.eps_right, "eps_l": s.eps_left, "b_m": s.wheelbase_error_m,
-                "eps_g": s.gyro_scale_error, "bias_g_rad_s": s.gyro_bias_rad_s}
+        c = self.compass
+        out = {"eps_r": s.eps_right, "eps_l": s.eps_left, "b_m": s.wheelbase_error_m,
+               "eps_g": s.gyro_scale_error, "bias_g_rad_s": s.gyro_bias_rad_s}
+        coefs = from_emulator(c.deviation_amp_deg, c.deviation_phase_deg, c.deviation2_amp_deg,
+                              c.deviation2_phase_deg, offset_deg=c.offset_deg)
+        a = math.nan
+        if compass_offset_deg is not None:
+            start = self.world.truth.as_array()[0, 3] if len(self.world.truth) else self.world.theta_rad
+            bearing = (self.world.params.bearing_at_theta0_deg - math.degrees(start)) % 360.0
+            reading = bearing + c.offset_deg + c.deviation_deg(bearing)
+            a = math.radians(math.remainder(compass_offset_deg - reading, 360.0))
+        lag = c.read_age_sum_s / c.read_age_n if c.read_age_n else math.nan  # the mean age of the samples read
+        out.update(zip(STATES, (a, *coefs, lag)))
+        return out
 
     def truth_now(self) -> Any:
         """The true state now (``emulators.world.TruthSample``): /ground_truth of the ROS outputs."""

@@ -83,10 +83,18 @@ class TransportTaps(Protocol):
 
 def filter_config_from(cfg: BridgeConfig, mode: str) -> FilterConfig:
     noise = NoiseConfig(**cfg.filter.noise) if cfg.filter.noise else NoiseConfig()
+    offset = cfg.compass.heading_offset_deg
     return FilterConfig(mode=mode, wheelbase_nominal_m=cfg.robot.wheelbase_m, noise=noise,
                         gate_a_chi2=cfg.filter.gate_a_chi2, gate_b_chi2=cfg.filter.gate_b_chi2,
                         compass_fail_after_s=cfg.filter.compass_fail_after_s,
-                        compass_recover_consistent_n=cfg.filter.compass_recover_consistent_n)
+                        compass_recover_consistent_n=cfg.filter.compass_recover_consistent_n,
+                        # ogcd's deviation model (estimation/deviation.py): its prior, and where the offset came from
+                        compass_deviation_prior_rad=tuple(math.radians(v) for v in cfg.filter.compass_deviation_deg),
+                        compass_deviation_prior_std_rad=tuple(math.radians(v)
+                                                              for v in cfg.filter.compass_deviation_std_deg),
+                        compass_offset_error_std_rad=math.radians(cfg.filter.compass_offset_error_std_deg),
+                        compass_offset_captured=offset == "auto",
+                        compass_offset_deg=0.0 if isinstance(offset, str) else float(offset))
 
 
 def build_filters(cfg: BridgeConfig, modes: list[str], calibration: Calibration | None = None
@@ -260,7 +268,7 @@ class Station:
                          result.null_v, result.n_samples, result.std_deg_s)
                 # what is left of the bias is the mean's standard error, with a floor for the null's
                 # slow wander (temperature) that a few seconds cannot see
-                stderr_rad_s = math.radians(result.std_deg_s) / math.sqrt(max(result.n_samples, 1))
+                stderr_rad_s = math.radians(result.stderr_deg_s)  # correlated samples (Crs03Model.calibrate_null)
                 prior = (0.0, stderr_rad_s ** 2 + NULL_WANDER_RAD_S ** 2)
                 null_v = result.null_v
             else:
