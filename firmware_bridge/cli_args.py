@@ -19,7 +19,7 @@ from firmware_bridge.runtime.outputs import dir_output_problem, output_problem
 __all__ = ["OneLineParser", "number", "integer", "modes", "host_port", "output_file", "output_dir",
            "parquet_file", "MODES"]
 
-MODES = ("odometry", "gyro", "og", "ogc", "ogcd")
+MODES = ("odometry", "gyro", "og", "ogc", "ogcd", "oga", "ogca")
 
 
 class OneLineParser(argparse.ArgumentParser):

@@ -31,9 +31,12 @@ __all__ = [
     "BridgeConfig", "RobotConfig", "CompassConfig", "GyroConfig", "AccelConfig", "FilterSection", "SchedulerConfig",
     "SinksConfig", "CaptureConfig", "CalibrationConfig", "EmulationConfig", "PassthroughConfig",
     "load_config", "parse_config", "example_config_text", "default_config", "check_transports", "override_section",
+    "check_accel_modes", "ACCEL_MODES",
 ]
 
-FUSION_MODES = ("odometry", "gyro", "og", "ogc", "ogcd")
+FUSION_MODES = ("odometry", "gyro", "og", "ogc", "ogcd", "oga", "ogca")
+#: the modes with update C: they need the accelerometer ([accel] enabled)
+ACCEL_MODES = ("oga", "ogca")
 GYRO_SOURCES = ("i2c-adc", "can-adc", "gyropac")
 #: how far a gate's stated probability may be from chi-square(1)'s survival at its threshold (relative)
 GATE_PROBABILITY_RTOL = 0.05
@@ -133,7 +136,7 @@ class GyroConfig:
 
 @dataclass(frozen=True)
 class AccelConfig:
-    """ADXL345 accelerometer on I2C: the station reads it when enabled (no filter update uses it yet)."""
+    """ADXL345 accelerometer on I2C: the station reads it when enabled (update C of modes oga, ogca)."""
 
     enabled: bool = False
     transport: str = "emu:i2c"
@@ -155,6 +158,11 @@ class FilterSection:
     gate_a_probability: float = field(default=0.0027, metadata=_opt(_range(0, 1)))
     gate_b_chi2: float = field(default=9.0, metadata=_opt(_range(0, open_lo=True)))
     gate_b_probability: float = field(default=0.0027, metadata=_opt(_range(0, 1)))
+    # update C (modes oga, ogca: encoders against the accelerometer), the same kind of gate
+    gate_c_chi2: float = field(default=9.0, metadata=_opt(_range(0, open_lo=True)))
+    gate_c_probability: float = field(default=0.0027, metadata=_opt(_range(0, 1)))
+    # a channel of update C rejected without a break this long restarts from the encoders (never latches)
+    accel_reset_after_s: float = field(default=1.0, metadata=_opt(_range(0, 60, open_lo=True)))
     compass_fail_after_s: float = field(default=10.0, metadata=_opt(_range(0, open_lo=True)))
     compass_recover_consistent_n: int = field(default=5, metadata=_opt(_range(1, 1000)))
     # ogcd: prior of the compass deviation coefficients B, C, D, E and their sigmas, degrees
@@ -342,7 +350,7 @@ def _cross_check(obj: Any, section: str, source: str) -> None:
     if isinstance(obj, CompassConfig) and isinstance(obj.heading_offset_deg, str) and obj.heading_offset_deg != "auto":
         raise ConfigError('must be a number of degrees or "auto"', key="compass.heading_offset_deg", source=source)
     if isinstance(obj, FilterSection):
-        for gate in ("a", "b"):
+        for gate in ("a", "b", "c"):
             threshold, prob = getattr(obj, f"gate_{gate}_chi2"), getattr(obj, f"gate_{gate}_probability")
             survival = math.erfc(math.sqrt(threshold / 2.0))  # P(chi-square(1) > threshold)
             if abs(survival - prob) > GATE_PROBABILITY_RTOL * prob + 1e-9:
@@ -374,7 +382,18 @@ def parse_config(data: dict[str, Any], source: str = "<config>") -> BridgeConfig
         if name not in _SECTIONS:
             raise ConfigError(f"unknown section; valid sections: {', '.join(_SECTIONS)}", key=name, source=source)
         sections[name] = _build_section(_SECTIONS[name], value, name, source)
-    return BridgeConfig(**sections, source=source)
+    cfg = BridgeConfig(**sections, source=source)
+    check_accel_modes(cfg, [cfg.filter.mode], key="filter.mode")
+    return cfg
+
+
+def check_accel_modes(cfg: BridgeConfig, modes: list[str], *, key: str) -> None:
+    """Modes with update C (oga, ogca) need the accelerometer: ConfigError naming ``key`` when
+    ``[accel]`` is not enabled."""
+    wanting = [m for m in modes if m in ACCEL_MODES]
+    if wanting and not cfg.accel.enabled:
+        raise ConfigError(f"mode {wanting[0]} needs the accelerometer: set [accel] enabled = true",
+                          key=key, source=cfg.source)
 
 
 def override_section(cfg: BridgeConfig, section: str, values: dict[str, Any], source: str) -> BridgeConfig:

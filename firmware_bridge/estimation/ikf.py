@@ -60,7 +60,7 @@ import numpy as np
 
 from firmware_bridge.angles import wrap_pi
 
-from . import compiled, deviation, model, unobserved
+from . import accel_update, compiled, deviation, model, unobserved
 from .blocks import StateBlock, StateLayout
 from .calibration import Calibration
 from .fast import Propagator, scalar_update
@@ -71,9 +71,11 @@ from .state import N_STATES, PARAMETER_STATES
 __all__ = ["FilterConfig", "IndirectKalmanFilter", "StepResult", "MODES", "MODE_BLOCKS", "initial_covariance",
            "layout_for"]
 
-MODES = ("odometry", "gyro", "og", "ogc", "ogcd")
+MODES = ("odometry", "gyro", "og", "ogc", "ogcd", "oga", "ogca")
 #: the state blocks (blocks.py) each mode adds to the nine base states
-MODE_BLOCKS: dict[str, tuple[str, ...]] = {"ogcd": (deviation.BLOCK_NAME,)}
+MODE_BLOCKS: dict[str, tuple[str, ...]] = {"ogcd": (deviation.BLOCK_NAME,),
+                                           # update C (accel_update.py): the accelerometer's velocity and bias
+                                           "oga": (accel_update.BLOCK_NAME,), "ogca": (accel_update.BLOCK_NAME,)}
 #: prior sigmas of the deviation coefficients B, C, D, E (deg) when neither config nor a calibration file
 #: gives them: the emulated CMPS03's one-cycle deviation has amplitude U(0, 3) deg at a uniform phase, so
 #: B = amp cos(phase) has an RMS of sqrt(E[amp^2] / 2) = 1.22 deg; D, E (soft iron): a guess
@@ -104,13 +106,19 @@ class FilterConfig:
     compass_offset_captured: bool = True
     #: the driver's heading offset (deg) for a reading given without its bearing (ogcd; API use)
     compass_offset_deg: float = 0.0
+    # -- update C (oga, ogca; accel_update.py): its gate (chi-square, 1 dof; 9.0 <-> p = 0.0027) and where the
+    #    accelerometer sits from the wheel-axis centre (x forward, y left, m; its height does not enter)
+    gate_c_chi2: float = 9.0
+    accel_lever_arm_m: tuple[float, float] = (0.0, 0.0)
+    #: a channel of C rejected without a break this long restarts (the gate never latches; accel_update.py)
+    accel_reset_after_s: float = 1.0
 
     def __post_init__(self) -> None:
         if self.mode not in MODES:
             raise ValueError(f"mode must be one of {MODES}, got {self.mode!r}")
         if not self.wheelbase_nominal_m > 0:
             raise ValueError(f"wheelbase_nominal_m must be > 0, got {self.wheelbase_nominal_m}")
-        for name in ("gate_a_chi2", "gate_b_chi2", "compass_fail_after_s"):
+        for name in ("gate_a_chi2", "gate_b_chi2", "gate_c_chi2", "compass_fail_after_s", "accel_reset_after_s"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
         if self.compass_recover_consistent_n < 1:
@@ -121,6 +129,8 @@ class FilterConfig:
                 raise ValueError(f"{name} needs four finite numbers (B, C, D, E), got {values!r}")
         if min(self.compass_deviation_prior_std_rad) <= 0.0 or not self.compass_offset_error_std_rad > 0.0:
             raise ValueError("compass_deviation_prior_std_rad and compass_offset_error_std_rad must be > 0")
+        if len(self.accel_lever_arm_m) != 2 or not all(math.isfinite(v) for v in self.accel_lever_arm_m):
+            raise ValueError(f"accel_lever_arm_m needs two finite numbers (x, y), got {self.accel_lever_arm_m!r}")
 
     def deviation_second_moments(self) -> tuple[float, ...]:
         """E[a^2], E[B^2], ... E[E^2] under the config prior (rad^2): what ogc's compass noise includes."""
@@ -130,11 +140,15 @@ class FilterConfig:
 
     @property
     def update_a_on(self) -> bool:
-        return self.mode in ("og", "ogc", "ogcd")
+        return self.mode in ("og", "ogc", "ogcd", "oga", "ogca")
 
     @property
     def update_b_on(self) -> bool:
-        return self.mode in ("ogc", "ogcd")
+        return self.mode in ("ogc", "ogcd", "ogca")
+
+    @property
+    def update_c_on(self) -> bool:
+        return self.mode in ("oga", "ogca")
 
 
 def layout_for(config: FilterConfig, calibration: Calibration | None = None) -> StateLayout:
@@ -156,6 +170,8 @@ def layout_for(config: FilterConfig, calibration: Calibration | None = None) -> 
             blocks.append(deviation.deviation_block(
                 (0.0, *mean, 0.5 * period), (config.compass_offset_error_std_rad, *std, period / math.sqrt(12.0)),
                 (rw, rw, rw, rw, rw, noise.compass_lag_rw_std_s_per_rtsec)))
+        elif name == accel_update.BLOCK_NAME:
+            blocks.append(accel_update.accel_block(config.noise))
     return StateLayout.of(blocks)
 
 
@@ -256,6 +272,10 @@ class IndirectKalmanFilter:
         self.last_rejected_a_s = math.nan  # and its innovation variance S
         self._last_rates = (0.0, 0.0)  # (speed m/s, yaw rate rad/s) of the newest increment (gap bounds)
         self._rejected_run = unobserved.RejectionRun()  # rejected updates A since the last applied one
+        #: update C (oga, ogca): its gate and bookkeeping (accel_update.py); its outcome of the newest step
+        self._c = (accel_update.UpdateC(self.layout, config.noise, config.gate_c_chi2, config.accel_lever_arm_m,
+                                        config.accel_reset_after_s) if config.update_c_on else None)
+        self.last_c: tuple[dict[str, str], dict[str, float | None]] = ({}, {})
 
     # -- feedback --------------------------------------------------------------------------
     def _feedback(self, dx: np.ndarray) -> None:
@@ -276,12 +296,14 @@ class IndirectKalmanFilter:
     # -- the step ------------------------------------------------------------------------------
     def advance(self, t_s: float, dt_s: float, d_left_m: float, d_right_m: float,
                 dpsi_rad: float | None, compass_heading_rad: float | None, *,
-                compass_bearing_deg: float | None = None, compass_t_s: float | None = None
-                ) -> tuple[str, str, float | None, float | None]:
+                compass_bearing_deg: float | None = None, compass_t_s: float | None = None,
+                accel: Any = None) -> tuple[str, str, float | None, float | None]:
         """One step without building a result: returns (update A, update B, NIS A, NIS B).
 
         ``compass_bearing_deg`` and ``compass_t_s`` (the reading's bearing and read time) are used by
         ``ogcd`` only (the offset and the reading's age, ``deviation.py``); the other modes ignore them.
+        ``accel`` (an :class:`~firmware_bridge.runtime.accel_feed.AccelIncrement` over this interval, or None)
+        is update C's (oga, ogca), whose outcome and NIS are then in :attr:`last_c`.
         """
         if not (dt_s > 0.0 and math.isfinite(dt_s)):
             raise ValueError(f"dt_s must be a finite number > 0, got {dt_s!r}")
@@ -354,6 +376,10 @@ class IndirectKalmanFilter:
                 upd_b, nis_b = self._update_compass(t_s, dt_s, compass_heading_rad,
                                                     self._deviation_row(t_s, dt_s, inc, compass_heading_rad,
                                                                         compass_bearing_deg, compass_t_s))
+        if self._c is not None:  # update C, and the velocity carried to the interval's end (accel_update.py)
+            upd_c, nis_c, self.P, dx = self._c.update(self.P, self.extra, inc, accel, g_entries, variances)
+            self._feedback(dx)
+            self.last_c = (upd_c, nis_c)  # "C" (along the track) and "C_lat" (across it)
         return upd_a, upd_b, nis_a, nis_b
 
     def _deviation_row(self, t_s: float, dt_s: float, inc: Any, heading_rad: float, bearing_deg: float | None,
@@ -450,19 +476,33 @@ class IndirectKalmanFilter:
 
     def step(self, t_s: float, dt_s: float, d_left_m: float, d_right_m: float,
              dpsi_rad: float | None, compass_heading_rad: float | None, *,
-             compass_bearing_deg: float | None = None, compass_t_s: float | None = None) -> StepResult:
+             compass_bearing_deg: float | None = None, compass_t_s: float | None = None,
+             accel: Any = None) -> StepResult:
         """Advance one tick; ``dpsi_rad`` is the raw gyro integral over the same interval
         (None when stale), ``compass_heading_rad`` theta_C (None when not fresh); the reading's
-        bearing and read time serve ``ogcd`` (:meth:`advance`)."""
+        bearing and read time serve ``ogcd``, ``accel`` update C (:meth:`advance`)."""
         upd_a, upd_b, nis_a, nis_b = self.advance(t_s, dt_s, d_left_m, d_right_m, dpsi_rad,
                                                   compass_heading_rad, compass_bearing_deg=compass_bearing_deg,
-                                                  compass_t_s=compass_t_s)
-        return self.result(t_s, {"A": upd_a, "B": upd_b}, {"A": nis_a, "B": nis_b})
+                                                  compass_t_s=compass_t_s, accel=accel)
+        return self.result(t_s, *self._outcomes(upd_a, upd_b, nis_a, nis_b))
+
+    def _outcomes(self, upd_a: str, upd_b: str, nis_a: float | None, nis_b: float | None
+                  ) -> tuple[dict[str, str], dict[str, float | None]]:
+        """The result's ``updates`` and ``nis``: A and B, and C in the modes that have it."""
+        if self._c is None:
+            return {"A": upd_a, "B": upd_b}, {"A": nis_a, "B": nis_b}
+        upd_c, nis_c = self.last_c
+        return {"A": upd_a, "B": upd_b, **upd_c}, {"A": nis_a, "B": nis_b, **nis_c}
+
+    @property
+    def update_names(self) -> tuple[str, ...]:
+        """The keys of a result's ``updates`` and ``nis``: ("A", "B"), and "C", "C_lat" in oga and ogca."""
+        return ("A", "B") if self._c is None else ("A", "B", *accel_update.UPDATE_NAMES)
 
     def step_accounted(self, t_s: float, dt_s: float, d_left_m: float, d_right_m: float,
                        dpsi_rad: float | None, compass_heading_rad: float | None, *,
                        gap_s: float = 0.0, compass_bearing_deg: float | None = None,
-                       compass_t_s: float | None = None) -> StepResult:
+                       compass_t_s: float | None = None, accel: Any = None) -> StepResult:
         """:meth:`step` plus the covariance of what was not observed (:mod:`.unobserved`).
 
         ``gap_s``: seconds before this increment's start that no increment covers (the
@@ -473,12 +513,22 @@ class IndirectKalmanFilter:
         rejections, the rest of the heading variance that run owes
         (:class:`.unobserved.RejectionRun`). The equations of :meth:`step` (shared with
         the batched filter) are unchanged; this is the bridge's entry point.
+        With update C (oga, ogca) a rejected C owes its disagreement beyond the gate squared along the
+        track, and after a gap the velocity at the increment's start is uncertain by
+        ``accel_velocity_reset_std_m_s`` more (:mod:`.accel_update`).
         """
         noise = self.config.noise
         if gap_s > 0.0:
             self.inflate_pose(unobserved.gap_inflation(gap_s, *self._last_rates))
+            if self._c is not None:
+                self.P = self._c.after_gap(self.P)
         upd_a, upd_b, nis_a, nis_b = self.advance(t_s, dt_s, d_left_m, d_right_m, dpsi_rad, compass_heading_rad,
-                                                  compass_bearing_deg=compass_bearing_deg, compass_t_s=compass_t_s)
+                                                  compass_bearing_deg=compass_bearing_deg, compass_t_s=compass_t_s,
+                                                  accel=accel)
+        if self._c is not None:  # a rejected C (the wheels slipped, the position followed the accelerometer)
+            owed_c = self._c.owed_block(self.last_c[0])  # along and across the track
+            if owed_c is not None:
+                self.inflate_pose(owed_c)
         if upd_a == "rejected":
             # the heading followed the gyro: right after a bump, wrong by y after a corrupted gyro reading;
             # it owes the disagreement beyond the gate squared now, and the rest of the run's summed
@@ -494,7 +544,7 @@ class IndirectKalmanFilter:
                 self.inflate_pose(unobserved.rejected_a_inflation(0.0, 0.0, owed))
         b = self.config.wheelbase_nominal_m
         self._last_rates = (0.5 * (d_left_m + d_right_m) / dt_s, (d_right_m - d_left_m) / (b * dt_s))
-        return self.result(t_s, {"A": upd_a, "B": upd_b}, {"A": nis_a, "B": nis_b})
+        return self.result(t_s, *self._outcomes(upd_a, upd_b, nis_a, nis_b))
 
     def inflate_pose(self, block: Any) -> None:
         """Add a symmetric positive semi-definite 3x3 block (x, y, theta) to the pose covariance.

@@ -123,6 +123,20 @@ class NoiseConfig:
     prior_b_mean_m: float = 4.5e-3
     prior_eps_g_mean: float = 3.9e-3
     prior_bias_g_mean_rad_s: float = 0.0
+    # -- accelerometer, modes oga and ogca (estimation/accel_update.py, docs/update-c.md): each channel's
+    #    white specific-force noise as a velocity random walk (std of its integral after 1 s): the ADXL345's
+    #    0.75 LSB rms at 100 Hz (2.9 mg, data sheet) and 0.05 m/s^2 rms of vibration while driving
+    #    (assumption, as the emulated rig's), sqrt(0.0287^2 + 0.05^2) * sqrt(0.01 s)
+    accel_vrw_m_s_per_rtsec: float = 5.8e-3
+    #    the bias (0 g offset, "tens of mg per axis", plus g sin(tilt)): prior std and a slow random walk
+    accel_prior_bias_std_m_s2: float = 0.3
+    accel_bias_rw_std_m_s2_per_rtsec: float = 1.0e-4
+    #    the velocity at the start (the robot may start moving) and after a tick without the accelerometer
+    accel_prior_velocity_std_m_s: float = 0.05
+    accel_velocity_reset_std_m_s: float = 0.05
+    #    the sample instants after the feed's mean-lateness correction (half a period): the part's own
+    #    filter delay is not in the data sheet; up to one output data period at 100 Hz (assumption)
+    accel_delay_std_s: float = 0.01
 
     def __post_init__(self) -> None:
         for name in self.__dataclass_fields__:

@@ -13,7 +13,7 @@ the readers fill::
 
 With an accelerometer (``accel``, an :class:`~firmware_bridge.runtime.accel_feed.AccelFeed`), the
 inputs also carry its integrals over the increment's interval (``TickInputs.accel``) while it is
-``ok``; no filter uses them yet (update C).
+``ok``; update C of modes ``oga`` and ``ogca`` uses them (:mod:`firmware_bridge.estimation.accel_update`).
 
 Degraded operation: when the gyro is stale or stuck, update A is skipped (``dpsi`` None);
 when the compass is stale or stuck, update B is skipped; when the encoders are
@@ -240,7 +240,8 @@ class NavigationBridge:
         records = []
         for mode, f in self.filters.items():
             result = f.step_accounted(inc.t1_s, dt, inc.d_left_m, inc.d_right_m, inputs.dpsi_rad, heading,
-                                      gap_s=gap_s, compass_bearing_deg=bearing, compass_t_s=read_t)
+                                      gap_s=gap_s, compass_bearing_deg=bearing, compass_t_s=read_t,
+                                      accel=inputs.accel)
             rec = record_from_result(result, tick=inputs.index, mode=mode, link=inputs.link, health=health,
                                      valid=link_ok, compass_on=self.compass is not None)
             records.append(rec)
@@ -280,7 +281,8 @@ class NavigationBridge:
         compass_on = self.compass is not None
         for mode, f in self.filters.items():
             if mode not in self.last_records:  # nothing fused yet: the filter's initial state
-                result = f.result(now, {"A": "skipped", "B": "skipped"}, {"A": None, "B": None})
+                names = f.update_names  # A, B; and C in oga and ogca
+                result = f.result(now, dict.fromkeys(names, "skipped"), dict.fromkeys(names))
                 self.last_records[mode] = record_from_result(result, tick=inputs.index, mode=mode, link=link,
                                                              health=health, valid=False, compass_on=compass_on)
         records = []
@@ -288,8 +290,8 @@ class NavigationBridge:
             held = dict(rec)
             held["t"] = now
             held["tick"] = inputs.index
-            held["updates"] = {"A": "skipped", "B": "skipped"}
-            held["nis"] = {"A": None, "B": None}
+            held["updates"] = dict.fromkeys(rec["updates"], "skipped")
+            held["nis"] = dict.fromkeys(rec["nis"])
             held["link"] = link
             held["health"] = dict(health)
             held["valid"] = bool(rec["valid"] and link == "connected" and health.get("encoders") != "stuck")

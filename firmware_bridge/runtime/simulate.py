@@ -16,6 +16,7 @@ Runs go to a process pool (one per core).
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
 import os
@@ -26,7 +27,7 @@ from typing import Any
 
 import numpy as np
 
-from firmware_bridge.config import BridgeConfig, default_config
+from firmware_bridge.config import ACCEL_MODES, BridgeConfig, default_config
 from firmware_bridge.estimation.ikf import MODES
 from firmware_bridge.runtime.assembly import build_station
 from firmware_bridge.runtime.clock import SimClock
@@ -36,7 +37,7 @@ from firmware_bridge.transport.registry import UrlOpeners, load_emulator_backend
 log = logging.getLogger(__name__)
 
 __all__ = ["RunSpec", "RunResult", "simulate_run", "simulate_many", "summarize", "chi2_mean_bounds",
-           "CALIBRATION_NAMES", "accel_rig_options"]
+           "CALIBRATION_NAMES", "accel_rig_options", "simulation_config"]
 
 CALIBRATION_NAMES = ("eps_r", "eps_l", "b_m", "eps_g", "bias_g_rad_s")
 MAX_ROUTE_S = 6 * 3600.0
@@ -106,10 +107,19 @@ def accel_rig_options(cfg: BridgeConfig) -> dict[str, Any]:
     return {"accel": True, "accel_address": cfg.accel.address, "accel_lever_arm_m": tuple(cfg.accel.lever_arm_m)}
 
 
+def simulation_config(spec: RunSpec) -> BridgeConfig:
+    """The run's config: ``spec.config`` (else the default), with the emulated accelerometer enabled when a
+    mode has update C (oga, ogca) and the config leaves ``[accel]`` off (its other keys as given)."""
+    cfg = spec.config or default_config()
+    if any(m in ACCEL_MODES for m in spec.modes) and not cfg.accel.enabled:
+        cfg = cfg.replace(accel=dataclasses.replace(cfg.accel, enabled=True, transport="emu:i2c"))
+    return cfg
+
+
 def simulate_run(spec: RunSpec, *, on_record: Callable[[dict[str, Any]], None] | None = None,
                  on_station: Callable[[Any], None] | None = None) -> RunResult:
     """One lockstep run of the whole stack on one route and seed (``on_station(station)`` once it is built)."""
-    cfg = spec.config or default_config()
+    cfg = simulation_config(spec)
     plugin = load_emulator_backend("emu")
     clock = SimClock()
     rig = plugin.build_rig(clock, plugin.RigOptions(seed=spec.seed, errors=spec.errors,

@@ -1,0 +1,361 @@
+"""Update C: the encoders' translation increment against the accelerometer's (modes ``oga``, ``ogca``).
+
+Derivation, observability and the measured figures: ``docs/update-c.md``. Notation as
+``model.py`` (``sR, sL, dS, B``: the corrected increments of the step; ``rho`` its rotation:
+the corrected gyro increment, or odometry's when the gyro is missing; ``w = rho / dt``), the
+accelerometer over the same interval as :class:`~firmware_bridge.runtime.accel_feed.AccelIncrement`
+gives it (``dv = int a dt``, ``ds = int (t1 - t) a dt`` per body axis, x forward, y left), and
+``r = (r_x, r_y)`` the sensor's lever arm from the wheel-axis centre (its height does not enter).
+
+The block ``accel`` (after the nine base states, ``blocks.py``), each error truth - estimate::
+
+    accel_ux_m_s, accel_uy_m_s     u: the mounting point's velocity in body axes at the start of
+                                   the coming interval (the last fused velocity, carried to t0)
+    accel_bx_m_s2, accel_by_m_s2   b: each channel's bias (the 0 g offset and g sin(tilt): gravity
+                                   through a constant mounting tilt is a constant per axis)
+
+Kinematics: a rigid body on a level floor whose wheel-axis centre moves along the body's x
+axis at ``v`` (no lateral slip there; a bump's shove is what the lateral channel sees)::
+
+    u_x = v - w r_y,  u_y = w r_x                 du_x/dt = a_x + w u_y,  du_y/dt = a_y - w u_x
+    int u_x dt = dS - r_y rho,  int u_y dt = r_x rho
+
+so no tangential term (``alpha r``) is needed: it is in ``u``, which the accelerometer
+carries; ``w u_y`` is taken as ``w^2 r_x`` and ``int (t1 - t) w u_x dt`` as ``rho E_x / 2``
+(the interval's mean forward velocity). Per channel, ``E`` the encoders' (and the
+gyro's) translation of the mounting point, ``T`` the accelerometer's from ``u^`` at t0::
+
+    E_x = dS - r_y rho          T_x = u^_x dt + ds_x - b^_x dt^2/2 + r_x rho^2/2
+    E_y = r_x rho               T_y = u^_y dt + ds_y - b^_y dt^2/2 - rho E_x/2
+    z = E - T,   H = [dE/dx (over the nine) | dt, -dt^2/2 at (u, b) of the channel]
+    R = g V g^T + q dt^3/3 + (du sigma_tau)^2,    C = G V g^T
+
+``g`` is the noise row of ``z`` over the step's (right wheel, left wheel, gyro) noises, ``V``
+their variances and ``G`` their columns in the prediction (model.py), so ``C`` is the
+correlation of the predicted state with ``z``'s noise, as for update A; ``q`` is
+``accel_vrw_m_s_per_rtsec^2``, ``du`` the channel's velocity change below and ``sigma_tau``
+``accel_delay_std_s``. Channel x (``C`` in the records) first, then y (``C_lat``); y's ``C``
+is corrected by what x's update did with the same noise, ``- k_x (g_x V g_y^T)``, and ``S = h P
+h^T + R + 2 h C``. After both, each velocity is carried to t1 whatever the outcome::
+
+    u^_x += dv_x - b^_x dt + r_x rho^2 / dt        u^_y += dv_y - b^_y dt - rho E_x / dt
+    du' = du - db dt - n_dv,   P' = T P T^T + q dt e_u e_u^T - (T w) e_u^T - e_u (T w)^T
+
+with ``w = cov(state, n_dv)``: an update with gain ``k`` used the same samples in ``z``
+(``cov(n_ds, n_dv) = q dt^2/2``), ``w = k q dt^2 / 2``, then changed by the next update.
+
+A channel rejected by its gate (``z^2 / S > gate_c_chi2``: the wheels slipped, a bump pushed
+the robot sideways; either way the accelerometer saw what the wheels did not) follows the
+accelerometer: the position moves by ``-z`` along the track (``(cos a, sin a)``, ``a`` the
+step's midpoint heading) or across it (``(-sin a, cos a)``), the Joseph form of that unit
+gain carries P; nothing is learnt. At rest (both increments exactly 0: nothing moved) a
+rejected channel is not followed. ``step_accounted`` then adds what was not observed,
+``(|z| - sqrt(gate_c * S))^2`` along that direction, as for a rejected update A
+(``unobserved.py``, with its rule for a run of rejections ended by the sensor failing).
+Without a usable accelerometer increment (none, or a sample at the clip limit) C is
+skipped and the velocities restart from the encoders, ``u^ = E / dt``, rows and columns
+cleared, variance ``accel_velocity_reset_std_m_s^2``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from . import model
+from .blocks import StateBlock, StateLayout
+from .fast import scalar_update
+from .nav import KIND_ODOMETRY, KIND_ODOMETRY_NO_GYRO, Increments
+from .noise import NoiseConfig
+from .state import N_STATES
+from .unobserved import RejectionRun
+
+__all__ = ["BLOCK_NAME", "STATES", "UPDATE_NAMES", "accel_block", "RowC", "update_c_rows", "gain_update",
+           "carry_velocities", "UpdateC"]
+
+BLOCK_NAME = "accel"
+#: the block's states: the mounting point's velocity (x forward, y left) at the interval's start, the biases
+STATES = ("accel_ux_m_s", "accel_bx_m_s2", "accel_uy_m_s", "accel_by_m_s2")
+#: the result's keys of the two channels: along the track, across it
+UPDATE_NAMES = ("C", "C_lat")
+_OFFSETS = ((0, 1), (2, 3))  # (u, b) of each channel within the block
+
+Row = dict[int, float]
+
+
+def accel_block(noise: NoiseConfig) -> StateBlock:
+    """The ``accel`` block: the velocities (their noise added as they are carried, :func:`carry_velocities`:
+    no random walk in the prediction) and the biases (random constants with a small random walk)."""
+    v0, b0 = noise.accel_prior_velocity_std_m_s ** 2, noise.accel_prior_bias_std_m_s2 ** 2
+    rw = noise.accel_bias_rw_std_m_s2_per_rtsec ** 2
+    return StateBlock(BLOCK_NAME, STATES, (0.0, 0.0, 0.0, 0.0), (v0, b0, v0, b0), (0.0, rw, 0.0, rw),
+                      description="the accelerometer's mounting point: velocity at the interval's start "
+                                  "(m/s) and bias (m/s^2), x forward and y left")
+
+
+@dataclass(frozen=True, slots=True)
+class RowC:
+    """One channel's linearised update C (module docstring) and what carrying its velocity needs."""
+
+    innovation_m: float
+    h_base: tuple[tuple[int, float], ...]  # (column, value) among the nine
+    h_block: tuple[float, float]  # at the channel's (u, b)
+    r_m2: float
+    noise_row: tuple[float, float, float]  # g: z's noise over (right wheel, left wheel, gyro)
+    du_m_s: float  # the channel's velocity change over the interval (u^ += du)
+    var_dv: float  # var(n_dv) = q dt
+    cov_ds_dv: float  # cov(n_ds, n_dv) = q dt^2 / 2
+    encoder_m: float  # E, the encoders' translation of the mounting point on this axis
+
+
+def _rotation(inc: Increments) -> tuple[float, Row, tuple[float, float, float]]:
+    """The step's rotation, its error row over the nine (estimate - truth) and its noise row."""
+    if inc.kind == KIND_ODOMETRY_NO_GYRO:
+        b = inc.wheelbase_m
+        return (inc.dtheta_odo_rad, {3: inc.ds_r_m / b, 4: -inc.ds_l_m / b, 5: (inc.ds_r_m - inc.ds_l_m) / (b * b)},
+                (1.0 / b, -1.0 / b, 0.0))
+    return inc.dpsi_rad, {7: inc.dpsi_rad, 8: inc.dt_s}, (0.0, 0.0, 1.0)
+
+
+def _combine(*terms: tuple[float, Row]) -> tuple[tuple[int, float], ...]:
+    out: Row = {}
+    for k, row in terms:
+        for col, v in row.items():
+            out[col] = out.get(col, 0.0) + k * v
+    return tuple(sorted(out.items()))
+
+
+def _noise(*terms: tuple[float, tuple[float, float, float]]) -> tuple[float, float, float]:
+    return (sum(k * g[0] for k, g in terms), sum(k * g[1] for k, g in terms), sum(k * g[2] for k, g in terms))
+
+
+def update_c_rows(inc: Increments, ds_m: tuple[float, float], dv_m_s: tuple[float, float],
+                  u_hat_m_s: tuple[float, float], bias_hat_m_s2: tuple[float, float],
+                  lever_arm_m: tuple[float, float], noise: NoiseConfig,
+                  variances: tuple[float, float, float] | None = None) -> tuple[RowC, RowC]:
+    """z, H, R and the noise row of both channels (x, y) for one interval (module docstring)."""
+    if inc.kind not in (KIND_ODOMETRY, KIND_ODOMETRY_NO_GYRO):
+        raise ValueError("update C needs the odometry heading (kind 0 or 1)")
+    dt = inc.dt_s
+    rx, ry = lever_arm_m
+    rho, rho_err, rho_g = _rotation(inc)
+    var = model.noise_variances(inc, noise) if variances is None else variances
+    q = noise.accel_vrw_m_s_per_rtsec ** 2
+    tau2 = noise.accel_delay_std_s ** 2
+    half_dt2 = 0.5 * dt * dt
+    wheels = {3: 0.5 * inc.ds_r_m, 4: 0.5 * inc.ds_l_m}
+    e_x = inc.ds_m - ry * rho
+    ex_err = dict(_combine((1.0, wheels), (-ry, rho_err)))
+    ex_g = _noise((1.0, (0.5, 0.5, 0.0)), (-ry, rho_g))
+    e_y = rx * rho
+    rows = []
+    for axis in (0, 1):
+        if axis == 0:  # along the track: the centripetal w^2 r_x
+            encoder = e_x
+            accel = u_hat_m_s[0] * dt + ds_m[0] - bias_hat_m_s2[0] * half_dt2 + 0.5 * rx * rho * rho
+            du = dv_m_s[0] - bias_hat_m_s2[0] * dt + rx * rho * rho / dt
+            h = _combine((1.0, ex_err), (-rx * rho, rho_err))
+            g = _noise((1.0, ex_g), (-rx * rho, rho_g))
+        else:  # across it: the lever arm's swing r_x rho, the turn of the forward velocity rho E_x / 2
+            encoder = e_y
+            accel = u_hat_m_s[1] * dt + ds_m[1] - bias_hat_m_s2[1] * half_dt2 - 0.5 * rho * e_x
+            du = dv_m_s[1] - bias_hat_m_s2[1] * dt - rho * e_x / dt
+            h = _combine((rx + 0.5 * e_x, rho_err), (0.5 * rho, ex_err))
+            g = _noise((rx + 0.5 * e_x, rho_g), (0.5 * rho, ex_g))
+        r = g[0] * g[0] * var[0] + g[1] * g[1] * var[1] + g[2] * g[2] * var[2] + q * dt * dt * dt / 3.0 \
+            + du * du * tau2
+        rows.append(RowC(encoder - accel, h, (dt, -half_dt2), r, g, du, q * dt, 0.5 * q * dt * dt, encoder))
+    return rows[0], rows[1]
+
+
+def gain_update(p: np.ndarray, u: np.ndarray, s: float, k: np.ndarray) -> np.ndarray:
+    """The Joseph form for any gain ``k`` with ``u = P h^T + C`` and ``s = h P h^T + R + 2 h C``:
+    ``P - k u^T - u k^T + s k k^T = P - (t + t^T)``, ``t = k (u - s k / 2)^T`` (fast.py's form, exactly
+    symmetric; ``k = u / s`` is the optimal update)."""
+    t = np.multiply.outer(k, u - (0.5 * s) * k)
+    return p - (t + t.T)
+
+
+def carry_velocities(p: np.ndarray, cols: tuple[tuple[int, int], ...], dt_s: float, var_dv: tuple[float, ...],
+                     w: tuple[np.ndarray | None, ...]) -> np.ndarray:
+    """P with each channel's velocity carried to t1: ``du' = du - db dt - n_dv`` (module docstring).
+
+    ``cols``: the (u, b) indices of each channel; ``w``: each channel's ``cov(state, n_dv)`` (None: 0)."""
+    out = p.copy()
+    for (iu, ib), var in zip(cols, var_dv):
+        out[iu, :] -= dt_s * out[ib, :]
+        out[:, iu] -= dt_s * out[:, ib]
+        out[iu, iu] += var
+    for (iu, _), wv in zip(cols, w):
+        if wv is None:
+            continue
+        tw = wv.copy()
+        for ju, jb in cols:
+            tw[ju] -= dt_s * wv[jb]
+        out[iu, :] -= tw
+        out[:, iu] -= tw
+    return out
+
+
+class UpdateC:
+    """Update C of one filter: both channels, their gates, the rejections they owe (``step_accounted``)."""
+
+    __slots__ = ("gate_chi2", "lever_arm_m", "noise", "n", "cols", "rejected", "runs", "counts", "_last_direction",
+                 "reset_after_s", "rejecting_s")
+
+    def __init__(self, layout: StateLayout, noise: NoiseConfig, gate_chi2: float,
+                 lever_arm_m: tuple[float, float], reset_after_s: float = 1.0) -> None:
+        start = layout.columns(BLOCK_NAME).start
+        self.n = layout.n_states
+        self.cols = tuple((start + iu, start + ib) for iu, ib in _OFFSETS)
+        self.gate_chi2 = gate_chi2
+        self.lever_arm_m = (float(lever_arm_m[0]), float(lever_arm_m[1]))
+        self.noise = noise
+        #: per channel, the newest rejection that moved the position: (innovation m, S m^2, direction)
+        self.rejected: list[tuple[float, float, tuple[float, float]] | None] = [None, None]
+        self.runs = (RejectionRun(), RejectionRun())
+        self._last_direction = [(1.0, 0.0), (0.0, 1.0)]  # of each channel's newest followed rejection
+        self.counts = {f"{name}_{what}": 0 for name in UPDATE_NAMES
+                       for what in ("applied", "rejected", "skipped", "reset")}
+        #: the gate never latches: a channel rejected this long without a break restarts (velocity from the
+        #: encoders, bias at its prior variance)
+        self.reset_after_s = reset_after_s
+        self.rejecting_s = [0.0, 0.0]  # how long each channel has been rejected without a break
+
+    def _restart(self, p: np.ndarray, extra: np.ndarray, inc: Increments) -> tuple[np.ndarray, np.ndarray]:
+        """The velocities from the encoders, ``u^ = E / dt``: rows and columns cleared, the reset variance."""
+        rho = inc.dtheta_odo_rad if inc.kind == KIND_ODOMETRY_NO_GYRO else inc.dpsi_rad
+        rx, ry = self.lever_arm_m
+        out = p.copy()
+        dx = np.zeros(self.n)
+        for (iu, _), e in zip(self.cols, (inc.ds_m - ry * rho, rx * rho)):
+            out[iu, :] = 0.0
+            out[:, iu] = 0.0
+            out[iu, iu] = self.noise.accel_velocity_reset_std_m_s ** 2
+            dx[iu] = e / inc.dt_s - float(extra[iu - N_STATES])
+        return out, dx
+
+    def update(self, p: np.ndarray, extra: np.ndarray, inc: Increments, acc: Any,
+               g_entries: tuple[float, ...], variances: tuple[float, float, float]
+               ) -> tuple[dict[str, str], dict[str, float | None], np.ndarray, np.ndarray]:
+        """Both channels and the velocities carried to t1: (outcomes, NIS, P, dx), ``dx`` the change of the
+        estimate, fed back as the filter's updates are (pose -= dx, block += dx)."""
+        self.rejected = [None, None]
+        usable = (acc is not None and acc.saturated == 0
+                  and math.isfinite(acc.ds_x_m + acc.ds_y_m + acc.dv_x_m_s + acc.dv_y_m_s))
+        if not usable:
+            for name in UPDATE_NAMES:
+                self.counts[f"{name}_skipped"] += 1
+            out, dx = self._restart(p, extra, inc)
+            return dict.fromkeys(UPDATE_NAMES, "skipped"), dict.fromkeys(UPDATE_NAMES), out, dx
+        u_hat = tuple(float(extra[iu - N_STATES]) for iu, _ in self.cols)
+        b_hat = tuple(float(extra[ib - N_STATES]) for _, ib in self.cols)
+        rows = update_c_rows(inc, (acc.ds_x_m, acc.ds_y_m), (acc.dv_x_m_s, acc.dv_y_m_s), u_hat, b_hat,  # type: ignore[arg-type]
+                             self.lever_arm_m, self.noise, variances)
+        pattern = model.G_PATTERN[inc.kind]
+        at_rest = inc.ds_r_m == 0.0 and inc.ds_l_m == 0.0
+        c_head, s_head = math.cos(inc.heading_mid_rad), math.sin(inc.heading_mid_rad)
+        directions = ((c_head, s_head), (-s_head, c_head))
+        dx = np.zeros(self.n)
+        gains: list[np.ndarray | None] = []
+        w: list[np.ndarray | None] = []
+        outcomes: dict[str, str] = {}
+        nis_out: dict[str, float | None] = {}
+        for ch, (row, name, (iu, ib), direction) in enumerate(zip(rows, UPDATE_NAMES, self.cols, directions)):
+            h = np.zeros(self.n)
+            for col, v in row.h_base:
+                h[col] = v
+            h[iu], h[ib] = row.h_block
+            c = np.zeros(self.n)  # cov(state, noise of z): the step's wheel/gyro noise as after the prediction,
+            g = row.noise_row     # less what the other channel's update already did with it
+            for (r_, src), value in zip(pattern, g_entries):
+                c[r_] += value * variances[src] * g[src]
+            for prev, k_prev in zip(rows[:ch], gains):
+                if k_prev is not None:
+                    c -= k_prev * sum(prev.noise_row[i] * variances[i] * g[i] for i in range(3))
+            u = p.dot(h) + c
+            s = float(h.dot(p.dot(h))) + row.r_m2 + 2.0 * float(h.dot(c))
+            y = row.innovation_m
+            nis = y * y / s
+            nis_out[name] = nis
+            k: np.ndarray | None
+            if nis <= self.gate_chi2:
+                p, dx_ch = scalar_update(p, u, s, y)
+                k = u / s
+                dx += dx_ch
+                outcomes[name] = "applied"
+                self.rejecting_s[ch] = 0.0
+            elif self.rejecting_s[ch] >= self.reset_after_s:
+                # rejected for so long that the channel's own state is the likelier culprit (a bias learnt
+                # wrong lets its velocity run away): restart it, keep this interval's encoders
+                k = None
+                p = p.copy()
+                p[[iu, ib], :] = 0.0
+                p[:, [iu, ib]] = 0.0
+                p[iu, iu] = self.noise.accel_velocity_reset_std_m_s ** 2
+                p[ib, ib] = self.noise.accel_prior_bias_std_m_s2 ** 2
+                dx[iu] += row.encoder_m / inc.dt_s - u_hat[ch] - row.du_m_s
+                outcomes[name] = "reset"
+                self.rejecting_s[ch] = 0.0
+            elif at_rest:  # nothing moved: the accelerometer is the one that is off; nothing is fused
+                k = None
+                outcomes[name] = "rejected"
+            else:  # follow the accelerometer over this interval along this axis
+                k = np.zeros(self.n)
+                k[0], k[1] = direction
+                p = gain_update(p, u, s, k)
+                dx += k * y
+                outcomes[name] = "rejected"
+                self.rejected[ch] = (y, s, direction)
+            if outcomes[name] == "rejected":
+                self.rejecting_s[ch] += inc.dt_s
+            self.counts[f"{name}_{outcomes[name]}"] += 1
+            # the state's correlation with the channels' velocity noise (the same samples as their n_ds)
+            w = [wv if wv is None or k is None else wv - k * float(h.dot(wv)) for wv in w]
+            w.append(None if k is None else k * row.cov_ds_dv)
+            gains.append(k)
+        p = carry_velocities(p, self.cols, inc.dt_s, (rows[0].var_dv, rows[1].var_dv), tuple(w))
+        for (iu, _), row in zip(self.cols, rows):
+            dx[iu] += row.du_m_s
+        return outcomes, nis_out, p, dx
+
+    def after_gap(self, p: np.ndarray) -> np.ndarray:
+        """An encoder gap: the velocity at the next increment's start is not the one carried to the last
+        one's end; each velocity's variance grows by ``accel_velocity_reset_std_m_s^2``."""
+        out = p.copy()
+        for iu, _ in self.cols:
+            out[iu, iu] += self.noise.accel_velocity_reset_std_m_s ** 2
+        return out
+
+    def owed_block(self, outcomes: dict[str, str]) -> tuple[tuple[float, float, float], ...] | None:
+        """The pose block ``step_accounted`` adds after this step's C (None: nothing owed).
+
+        Per channel: a rejection that moved the position owes ``(|z| - sqrt(gate * S))^2`` along its
+        direction; a skipped C (the accelerometer unavailable) ends a run of rejections with what the run
+        owes if the sensor was the faulty one (:class:`~.unobserved.RejectionRun`); an applied C ends it."""
+        block = np.zeros((2, 2))
+        for ch, name in enumerate(UPDATE_NAMES):
+            run, outcome, rej = self.runs[ch], outcomes.get(name), self.rejected[ch]
+            if outcome == "applied":
+                run.applied()
+                continue
+            if outcome == "rejected" and rej is not None:
+                y, s, direction = rej
+                owed = run.rejected(y, math.sqrt(self.gate_chi2 * s))
+                self._last_direction[ch] = direction
+            elif outcome in ("skipped", "reset"):  # the accelerometer unavailable, or found off: a run of
+                owed = run.gyro_lost()  # rejections before was its fault (RejectionRun's rule for any sensor)
+                if outcome == "reset":
+                    run.applied()
+            else:
+                continue
+            if owed > 0.0:
+                d = np.array(self._last_direction[ch])
+                block += owed * np.outer(d, d)
+        if not block.any():
+            return None
+        return ((float(block[0, 0]), float(block[0, 1]), 0.0), (float(block[1, 0]), float(block[1, 1]), 0.0),
+                (0.0, 0.0, 0.0))
