@@ -85,8 +85,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="Monte Carlo runs, >= 1 (seeds SEED .. SEED+N-1)")
     s.add_argument("--seed", type=A.integer(), default=1, metavar="S",
                    help="seed of the first run: its systematic errors, noise (and random route)")
-    s.add_argument("--modes", type=A.modes, default=list(MODES), metavar="M,M",
-                   help="comma-separated subset of " + ",".join(MODES))
+    s.add_argument("--modes", type=A.modes, default=list(A.SIMULATE_MODES), metavar="M,M",
+                   help="comma-separated subset of " + ",".join(MODES) + " (default: all but oga, ogca; "
+                        "these two enable the emulated accelerometer)")
     s.add_argument("--errors", choices=["table1", "none", "paper", "table1-corners"], default="table1",
                    help="systematic errors: drawn inside the paper's Table 1 ranges, none, the paper's robot, "
                         "or the 32 corners of Table 1's box (one run each)")

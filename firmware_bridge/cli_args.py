@@ -17,9 +17,11 @@ from typing import NoReturn
 from firmware_bridge.runtime.outputs import dir_output_problem, output_problem
 
 __all__ = ["OneLineParser", "number", "integer", "modes", "host_port", "output_file", "output_dir",
-           "parquet_file", "MODES"]
+           "parquet_file", "MODES", "SIMULATE_MODES"]
 
 MODES = ("odometry", "gyro", "og", "ogc", "ogcd", "oga", "ogca")
+#: ``simulate``'s default: the modes without the accelerometer's update C (runtime.simulate.DEFAULT_MODES)
+SIMULATE_MODES = ("odometry", "gyro", "og", "ogc", "ogcd")
 
 
 class OneLineParser(argparse.ArgumentParser):

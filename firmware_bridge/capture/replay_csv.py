@@ -6,7 +6,10 @@ bridge and filters are the station's own
 in a log: they run at ``rate_hz`` (else the log's ``# rate_hz``, else the
 config's), from the log's ``# tick_t0_s`` (unless ``rate_hz`` is given) or one
 period after the first row. A row at a tick's instant counts as arrived before
-that tick. ``# wheelbase_m`` overrides the config's nominal wheelbase.
+that tick. ``# wheelbase_m`` overrides the config's nominal wheelbase. A log with
+accelerometer columns feeds them to an :class:`~firmware_bridge.runtime.accel_feed.AccelFeed`
+(each sample at its stamp less half an output data period of ``[accel] rate_hz``, as the
+station's), which modes ``oga`` and ``ogca`` need; the lever arm is the config's.
 """
 
 from __future__ import annotations
@@ -20,10 +23,11 @@ from typing import Any
 
 from firmware_bridge.capture.export import read_sensor_csv
 from firmware_bridge.capture.replay_result import ReplayResult
-from firmware_bridge.config import BridgeConfig
+from firmware_bridge.config import ACCEL_MODES, BridgeConfig
 from firmware_bridge.devices.gyro_integrator import GyroIntegrator
-from firmware_bridge.devices.samples import CompassSample, EncoderSample, GyroSample
+from firmware_bridge.devices.samples import AccelSample, CompassSample, EncoderSample, GyroSample
 from firmware_bridge.errors import CaptureError
+from firmware_bridge.runtime.accel_feed import AccelFeed, default_accel_delay_s
 from firmware_bridge.runtime.assembly import build_filters
 from firmware_bridge.runtime.bridge import BridgeLimits, NavigationBridge
 from firmware_bridge.runtime.clock import SimClock
@@ -64,12 +68,22 @@ def replay_sensor_log(path: str | Path, cfg: BridgeConfig, *, modes: list[str] |
     encoders = EncoderFeed()
     gyro = GyroFeed(GyroIntegrator(max_gap_s=cfg.gyro.stale_after_s))
     compass = CompassFeed()
-    filters = build_filters(cfg, list(modes or [cfg.filter.mode]))
+    mode_list = list(modes or [cfg.filter.mode])
+    accel: AccelFeed | None = None
+    if any(r.accel_x_m_s2 is not None for r in rows):
+        accel = AccelFeed(delay_s=default_accel_delay_s(cfg.accel.rate_hz))
+    elif any(m in ACCEL_MODES for m in mode_list):
+        raise CaptureError(f"mode {next(m for m in mode_list if m in ACCEL_MODES)} needs the accelerometer, and "
+                           "this log has no accel_x_m_s2,accel_y_m_s2 values", path=str(path))
+    if accel is not None and not cfg.accel.enabled:  # the lever arm and rate are the config's
+        cfg = cfg.replace(accel=dataclasses.replace(cfg.accel, enabled=True))
+    filters = build_filters(cfg, mode_list)
     bias_sigma = meta.get("gyro_bias_sigma_rad_s")
     if bias_sigma is not None and bias_sigma > 0:  # the gyro null was measured at standstill before the log
         for f in filters.values():
             f.set_gyro_bias_prior(0.0, float(bias_sigma) ** 2)
-    limits = BridgeLimits(gyro_stale_after_s=cfg.gyro.stale_after_s, compass_stale_after_s=cfg.compass.stale_after_s)
+    limits = BridgeLimits(gyro_stale_after_s=cfg.gyro.stale_after_s, compass_stale_after_s=cfg.compass.stale_after_s,
+                          accel_stale_after_s=cfg.accel.stale_after_s)
 
     def out(rec: dict[str, Any]) -> None:
         res.records += 1
@@ -78,10 +92,10 @@ def replay_sensor_log(path: str | Path, cfg: BridgeConfig, *, modes: list[str] |
             on_record(rec)
 
     bridge = NavigationBridge(clock=clock, filters=filters, encoders=encoders, gyro=gyro, compass=compass,
-                              limits=limits, on_record=out)
+                              limits=limits, on_record=out, accel=accel)
     tpm = cfg.robot.ticks_per_mm * 1000.0
     offset = meta.get("compass_offset_deg")
-    n_enc = n_gyro = n_comp = 0
+    n_enc = n_gyro = n_comp = n_acc = 0
     wall0 = time.perf_counter()
     i, index = 0, 0
     t_first = rows[0].t_s
@@ -102,6 +116,9 @@ def replay_sensor_log(path: str | Path, cfg: BridgeConfig, *, modes: list[str] |
                 n_comp += 1
                 heading = math.remainder(math.radians(offset - r.compass_deg), math.tau)
                 compass.push(CompassSample(r.t_s, r.compass_deg, heading, n_comp))
+            if accel is not None and r.accel_x_m_s2 is not None and r.accel_y_m_s2 is not None:
+                n_acc += 1
+                accel.push(AccelSample(r.t_s, r.accel_x_m_s2, r.accel_y_m_s2, 0.0, (0, 0, 0), n_acc))
             i += 1
         if realtime:
             ahead = (t_tick - t_first) - (time.perf_counter() - wall0)

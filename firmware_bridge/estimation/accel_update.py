@@ -52,6 +52,11 @@ gain carries P; nothing is learnt. At rest (both increments exactly 0: nothing m
 rejected channel is not followed. ``step_accounted`` then adds what was not observed,
 ``(|z| - sqrt(gate_c * S))^2`` along that direction, as for a rejected update A
 (``unobserved.py``, with its rule for a run of rejections ended by the sensor failing).
+The gate never latches: a channel is gated only once its bias sigma is below
+``accel_gate_bias_std_m_s2`` (until then every interval is fused: velocity and bias are
+nearly one unknown over the first intervals), and a channel rejected for
+``accel_reset_after_s`` without a break restarts (outcome ``reset``: its velocity from the
+encoders, its bias at the prior variance; a run of rejections before owes its sum squared).
 Without a usable accelerometer increment (none, or a sample at the clip limit) C is
 skipped and the velocities restart from the encoders, ``u^ = E / dt``, rows and columns
 cleared, variance ``accel_velocity_reset_std_m_s^2``.
@@ -204,7 +209,7 @@ class UpdateC:
     """Update C of one filter: both channels, their gates, the rejections they owe (``step_accounted``)."""
 
     __slots__ = ("gate_chi2", "lever_arm_m", "noise", "n", "cols", "rejected", "runs", "counts", "_last_direction",
-                 "reset_after_s", "rejecting_s")
+                 "reset_after_s", "rejecting_s", "_gate_bias_var")
 
     def __init__(self, layout: StateLayout, noise: NoiseConfig, gate_chi2: float,
                  lever_arm_m: tuple[float, float], reset_after_s: float = 1.0) -> None:
@@ -224,6 +229,7 @@ class UpdateC:
         #: encoders, bias at its prior variance)
         self.reset_after_s = reset_after_s
         self.rejecting_s = [0.0, 0.0]  # how long each channel has been rejected without a break
+        self._gate_bias_var = noise.accel_gate_bias_std_m_s2 ** 2
 
     def _restart(self, p: np.ndarray, extra: np.ndarray, inc: Increments) -> tuple[np.ndarray, np.ndarray]:
         """The velocities from the encoders, ``u^ = E / dt``: rows and columns cleared, the reset variance."""
@@ -282,7 +288,7 @@ class UpdateC:
             nis = y * y / s
             nis_out[name] = nis
             k: np.ndarray | None
-            if nis <= self.gate_chi2:
+            if nis <= self.gate_chi2 or p[ib, ib] > self._gate_bias_var:  # gated once the bias is known
                 p, dx_ch = scalar_update(p, u, s, y)
                 k = u / s
                 dx += dx_ch

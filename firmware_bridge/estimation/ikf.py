@@ -9,6 +9,9 @@ One :meth:`IndirectKalmanFilter.step` per fixed-rate tick::
     feedback       pose -= dx..., params += deps...; error mean back to 0
     update B       z2 = wrap(theta - theta_C)  (mode ogc; gated, non-latching)
     feedback
+    update C       z3 = E - T, along and across the track (modes oga, ogca; accel_update.py: the encoders'
+                   translation against the accelerometer's; gated, a rejected one follows the accelerometer)
+    feedback, and the accelerometer's velocity carried to the interval's end
 
 The bridge steps through :meth:`IndirectKalmanFilter.step_accounted`: the same
 step, plus the covariance of what the filter knows it did not observe (an encoder
@@ -31,7 +34,9 @@ as four more states, ``deviation.py``: the nine states plus the
 model, the reading's age and the residual compass noise instead of the
 correlation-inflated accuracy). The first four are the nine-state filter whose
 arithmetic :mod:`.fast` and :mod:`.compiled` serve; ``ogcd`` runs the same code on
-13 states (both kernels take any size).
+15 states (both kernels take any size). ``oga`` (A and C) and ``ogca`` (A, B and C) add
+the ``accel`` block (``accel_update.py``: the accelerometer's velocity and bias per axis,
+13 states) and update C from the tick's accelerometer increment.
 
 Compass gate (never latches)::
 

@@ -137,6 +137,11 @@ class NoiseConfig:
     #    the sample instants after the feed's mean-lateness correction (half a period): the part's own
     #    filter delay is not in the data sheet; up to one output data period at 100 Hz (assumption)
     accel_delay_std_s: float = 0.01
+    #    a channel of update C is gated only once its bias is known this well (before, every interval is
+    #    fused): a bias learnt 3 sigma off in the first few intervals (its velocity and bias are then
+    #    nearly one unknown) made the innovations persistently large, and a gated channel would follow
+    #    its own runaway velocity (3 cm across the track in 1 s on one of 20 emulated starts)
+    accel_gate_bias_std_m_s2: float = 0.005
 
     def __post_init__(self) -> None:
         for name in self.__dataclass_fields__:

@@ -37,9 +37,12 @@ from firmware_bridge.transport.registry import UrlOpeners, load_emulator_backend
 log = logging.getLogger(__name__)
 
 __all__ = ["RunSpec", "RunResult", "simulate_run", "simulate_many", "summarize", "chi2_mean_bounds",
-           "CALIBRATION_NAMES", "accel_rig_options", "simulation_config"]
+           "CALIBRATION_NAMES", "DEFAULT_MODES", "accel_rig_options", "simulation_config"]
 
 CALIBRATION_NAMES = ("eps_r", "eps_l", "b_m", "eps_g", "bias_g_rad_s")
+#: the modes a run steps unless told otherwise: all but those with update C (oga, ogca), which need the
+#: accelerometer (asking for them enables the emulated ADXL345; the other modes' figures are unchanged by it)
+DEFAULT_MODES = tuple(m for m in MODES if m not in ACCEL_MODES)
 MAX_ROUTE_S = 6 * 3600.0
 
 
@@ -65,7 +68,7 @@ def chi2_mean_bounds(dof_per_run: int, runs: int, prob: float = 0.95) -> tuple[f
 class RunSpec:
     route: str = "rectangle"
     seed: int = 1
-    modes: tuple[str, ...] = MODES
+    modes: tuple[str, ...] = DEFAULT_MODES
     laps: int = 1
     errors: str = "table1"  # table1 | none | paper | table1-corner-K (emulators.rig.RigOptions)
     nonsystematic: bool = True

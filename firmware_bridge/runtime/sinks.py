@@ -12,7 +12,8 @@ JSON-lines schema (one object per tick)::
 
     t (s), tick, x_m, y_m, theta_rad, cov (3x3 nested lists: x, y, theta),
     valid (bool), calib {eps_r, eps_l, b_m, eps_g, bias_g_rad_s},
-    updates {"A": ..., "B": ...}  each "applied" | "rejected" | "skipped" | "off",
+    updates {"A": ..., "B": ...}  each "applied" | "rejected" | "skipped" | "off"
+            (modes oga, ogca: also "C", "C_lat", update C along and across the track),
     mode, compass_state, link, ...
 """
 
@@ -41,6 +42,7 @@ CSV_COLUMNS = (
     "t", "tick", "x_m", "y_m", "theta_rad",
     "cov_xx", "cov_xy", "cov_xtheta", "cov_yy", "cov_ytheta", "cov_thetatheta",
     "valid", "eps_r", "eps_l", "b_m", "eps_g", "bias_g_rad_s", "update_a", "update_b",
+    "update_c", "update_c_lat",  # modes oga, ogca (empty in the others)
 )
 
 
@@ -160,7 +162,7 @@ def csv_row(record: Mapping[str, Any]) -> list[Any]:
         cov[0][0], cov[0][1], cov[0][2], cov[1][1], cov[1][2], cov[2][2],
         int(bool(record.get("valid"))),
         calib.get("eps_r"), calib.get("eps_l"), calib.get("b_m"), calib.get("eps_g"), calib.get("bias_g_rad_s"),
-        updates.get("A"), updates.get("B"),
+        updates.get("A"), updates.get("B"), updates.get("C"), updates.get("C_lat"),
     ]
 
 
