@@ -35,6 +35,12 @@ its update B is derived here (``_ogcd_row``) from the reading's model in
 docs/compass-deviation.md (what the driver delivers at a heading, given the deviation,
 the offset and the module's latency), not taken from deviation.py.
 
+Modes ``oga`` and ``ogca`` add the accelerometer's four states (u_x, b_x, u_y, b_y) after the
+nine and update C after B (``_update_c``), derived here from the measurement as docs/update-c.md
+states it (E - T per body axis, the noise rows over the step's wheel and gyro noises, the velocity
+carried to the interval's end), densely, with the state's correlation with the step's noise inputs
+tracked as a matrix through the channels' updates; not taken from accel_update.py.
+
 Where the note leaves a choice open, the reference takes the one the package
 documents (model.py, ikf.py), each re-written here:
 
@@ -112,6 +118,17 @@ class ReferenceIKF:
                                  *(s * s for s in config.compass_deviation_prior_std_rad), period ** 2 / 12])
             rw = noise.compass_deviation_rw_std_rad_per_rtsec ** 2
             self.q_block = np.array([rw] * 5 + [noise.compass_lag_rw_std_s_per_rtsec ** 2])
+        # modes oga, ogca: the accelerometer's block (u_x, b_x, u_y, b_y), truth - estimate
+        self.accel = config.mode in ("oga", "ogca")
+        if self.accel:
+            self.n = n = N + 4
+            p = np.pad(p, ((0, 4), (0, 4)))
+            v0, b0 = noise.accel_prior_velocity_std_m_s ** 2, noise.accel_prior_bias_std_m_s2 ** 2
+            p[N:, N:] = np.diag([v0, b0, v0, b0])
+            self.c = np.zeros(4)
+            rw = noise.accel_bias_rw_std_m_s2_per_rtsec ** 2
+            self.q_block = np.array([0.0, rw, 0.0, rw])
+            self.rejecting_s = [0.0, 0.0]
         self.P = p
         self.x = np.zeros(n)
         self.state = "ok"
@@ -166,6 +183,10 @@ class ReferenceIKF:
         G[1] = n_ds * s + ds * c * n_a
         G[2] = n_dth
         G[6] = n_dpsi if gyro else n_dth_o
+        # what update C needs of this step: the rotation and distance with their error and noise rows
+        self.step_c = SimpleNamespace(dt=dt, ds=ds, a=a, rho=dpsi if gyro else dth_o,
+                                      d_rho=d_dpsi if gyro else d_dth_o, n_rho=n_dpsi if gyro else n_dth_o,
+                                      d_ds=d_ds, n_ds=n_ds, G=G, at_rest=sr == 0.0 and sl == 0.0)
         V = np.diag([noise.encoder_var_m2_per_m * abs(sr), noise.encoder_var_m2_per_m * abs(sl),
                      noise.gyro_arw_rad_per_rtsec ** 2 * dt if gyro else 0.0])
         Q = G @ V @ G.T
@@ -178,6 +199,7 @@ class ReferenceIKF:
         H1 = (sr_t * _e(3) - sl_t * _e(4)) / b + (sr_t - sl_t) / b ** 2 * _e(5) - (w * _e(7) + dt * _e(8))
         g = n_dth_o - n_dpsi
         upd_a = {"z": dth_o - dpsi, "H": H1, "R": float(g @ V @ g), "C": G @ V @ g}
+        self.step_c.V = V
         return F, Q, upd_a
 
     # -- Kalman update -------------------------------------------------------------------------------
@@ -210,24 +232,30 @@ class ReferenceIKF:
         n.theta_gyro_rad -= x[6]
         n.eps_g += x[7]
         n.bias_g_rad_s += x[8]
-        if self.block:
+        if self.block or self.accel:
             self.c = self.c + x[N:]
         self.x = np.zeros(self.n)
 
     # -- the step ------------------------------------------------------------------------------------
-    def step(self, t, dt, d_left, d_right, dpsi, compass, bearing_deg=None, read_t=None):
+    def step(self, t, dt, d_left, d_right, dpsi, compass, bearing_deg=None, read_t=None, acc=None):
         """One tick; ``bearing_deg`` and ``read_t``: the compass reading's bearing and read time (the
-        offset o = theta_C + bearing, the reading's age t - read_t; without them o is the config's, age 0)."""
+        offset o = theta_C + bearing, the reading's age t - read_t; without them o is the config's, age 0);
+        ``acc``: the accelerometer over the interval (oga, ogca), an object with ds_x_m, ds_y_m, dv_x_m_s,
+        dv_y_m_s, saturated, or None."""
         cfg = self.cfg
         F, Q, a = self._propagate(dt, d_left, d_right, dpsi)
         if self.block:  # the block: constants with a random walk, in no base row of F, not in H1 or C
             F = np.block([[F, np.zeros((N, 6))], [np.zeros((6, N)), np.eye(6)]])
             Q = np.block([[Q, np.zeros((N, 6))], [np.zeros((6, N)), np.diag(self.q_block * dt)]])
             a = {k: (np.concatenate([v, np.zeros(6)]) if k in ("H", "C") else v) for k, v in a.items()}
+        if self.accel:  # the velocities: no noise in the prediction (added when carried); the biases walk
+            F = np.block([[F, np.zeros((N, 4))], [np.zeros((4, N)), np.eye(4)]])
+            Q = np.block([[Q, np.zeros((N, 4))], [np.zeros((4, N)), np.diag(self.q_block * dt)]])
+            a = {k: (np.concatenate([v, np.zeros(4)]) if k in ("H", "C") else v) for k, v in a.items()}
         self.x = F @ self.x
         self.P = F @ self.P @ F.T + Q
         out = {"A": "off", "B": "off"}
-        if cfg.mode in ("og", "ogc", "ogcd"):
+        if cfg.mode in ("og", "ogc", "ogcd", "oga", "ogca"):
             if dpsi is None:
                 out["A"] = "skipped"
             else:
@@ -239,7 +267,7 @@ class ReferenceIKF:
                     out["A"] = "rejected"
                     self.nav.theta_rad -= y  # follow the gyro over a rejected interval
                     self.P[2, 2] += cfg.noise.gyro_arw_rad_per_rtsec ** 2 * dt
-        if cfg.mode in ("ogc", "ogcd"):
+        if cfg.mode in ("ogc", "ogcd", "ogca"):
             if compass is None:
                 out["B"] = "skipped"
             else:
@@ -247,6 +275,118 @@ class ReferenceIKF:
                      else math.radians(cfg.compass_offset_deg))
                 age = 0.0 if read_t is None else t - read_t
                 out["B"] = self._compass(t, dt, compass, o, age)
+        if self.accel:
+            out.update(self._update_c(acc))
+        return out
+
+    # -- update C (oga, ogca), from docs/update-c.md ---------------------------------------------------
+    def _update_c(self, acc):
+        """Both channels of update C and the velocities carried to the interval's end.
+
+        Per body axis k (x, y) the mounting point's translation from the encoders and the gyro, E_k,
+        against the accelerometer's from the carried velocity, T_k: with r the lever arm, rho this step's
+        rotation, E_x = dS - r_y rho, E_y = r_x rho, T_x = u_x dt + ds_x - b_x dt^2/2 + r_x rho^2/2,
+        T_y = u_y dt + ds_y - b_y dt^2/2 - rho E_x/2, z = E - T. Written as first-order rows (d_: over
+        the state, estimate - truth of E and T; n_: over the step's wheel and gyro noises), the block's
+        errors truth - estimate: T's error is -dt du + dt^2/2 db + (the rotation and distance terms).
+        The state's covariance with the step's noise inputs (Cn, n x 3) starts as after the prediction
+        (G V) and follows each channel's update; C = Cn g^T, S = H P H^T + R + 2 H C, the correlated
+        Joseph form; a rejected channel (its gate open once its bias variance is below the threshold)
+        moves the position by -z along its axis (a unit gain there), at rest nothing; rejected for
+        accel_reset_after_s without a break: its velocity from the encoders (E/dt), its bias back to
+        the prior variance. Then each velocity: u += dv - b dt + (r_x rho^2/dt | -rho E_x/dt), its
+        error du - db dt - n_dv, n_dv correlated with the n_ds the updates used (q dt^2/2).
+        """
+        cfg, noise, st = self.cfg, self.cfg.noise, self.step_c
+        n, dt = self.n, st.dt
+        rx, ry = cfg.accel_lever_arm_m
+        iu, ib = (N, N + 2), (N + 1, N + 3)
+        names = ("C", "C_lat")
+
+        def pad(v):
+            out = np.zeros(n)
+            out[:N] = v
+            return out
+
+        d_rho, d_ds = pad(st.d_rho), pad(st.d_ds)
+        n_rho, n_ds, rho = st.n_rho, st.n_ds, st.rho
+        e_x = st.ds - ry * rho
+        e = (e_x, rx * rho)
+        if acc is None or acc.saturated > 0:
+            for k in (0, 1):  # restart from the encoders
+                self.P[iu[k], :] = 0.0
+                self.P[:, iu[k]] = 0.0
+                self.P[iu[k], iu[k]] = noise.accel_velocity_reset_std_m_s ** 2
+                self.c[iu[k] - N] = e[k] / dt
+            return dict.fromkeys(names, "skipped")
+        d_ex, n_ex = d_ds - ry * d_rho, n_ds - ry * n_rho
+        u, b = self.c[[0, 2]], self.c[[1, 3]]
+        q, tau = noise.accel_vrw_m_s_per_rtsec ** 2, noise.accel_delay_std_s
+        ds, dv = (acc.ds_x_m, acc.ds_y_m), (acc.dv_x_m_s, acc.dv_y_m_s)
+        T = (u[0] * dt + ds[0] - b[0] * dt * dt / 2 + rx * rho * rho / 2,
+             u[1] * dt + ds[1] - b[1] * dt * dt / 2 - rho * e_x / 2)
+        du = (dv[0] - b[0] * dt + rx * rho * rho / dt, dv[1] - b[1] * dt - rho * e_x / dt)
+        H = (d_ex - rx * rho * d_rho, (rx + e_x / 2) * d_rho + rho / 2 * d_ex)
+        g = (n_ex - rx * rho * n_rho, (rx + e_x / 2) * n_rho + rho / 2 * n_ex)
+        V = st.V
+        cn = np.vstack([st.G @ V, np.zeros((n - N, 3))])
+        w = []  # cov(state, n_dv) of each channel
+        out = {}
+        for k in (0, 1):
+            h = H[k].copy()
+            h[iu[k]], h[ib[k]] = dt, -dt * dt / 2
+            R = float(g[k] @ V @ g[k]) + q * dt ** 3 / 3 + (du[k] * tau) ** 2
+            C = cn @ g[k]
+            S, y = self._innovation(h, R, e[k] - T[k], C)
+            gated = self.P[ib[k], ib[k]] <= noise.accel_gate_bias_std_m_s2 ** 2
+            K = None
+            if y * y / S <= cfg.gate_c_chi2 or not gated:
+                K = (self.P @ h + C) / S
+                out[names[k]] = "applied"
+                self.rejecting_s[k] = 0.0
+            elif self.rejecting_s[k] >= cfg.accel_reset_after_s:
+                for i in (iu[k], ib[k]):
+                    self.P[i, :] = 0.0
+                    self.P[:, i] = 0.0
+                self.P[iu[k], iu[k]] = noise.accel_velocity_reset_std_m_s ** 2
+                self.P[ib[k], ib[k]] = noise.accel_prior_bias_std_m_s2 ** 2
+                self.x[iu[k]] = e[k] / dt - u[k] - du[k]
+                for wv in w:  # the restarted states are correlated with nothing
+                    if wv is not None:
+                        wv[[iu[k], ib[k]]] = 0.0
+                out[names[k]] = "reset"
+                self.rejecting_s[k] = 0.0
+            elif st.at_rest:
+                out[names[k]] = "rejected"
+            else:  # follow the accelerometer: the position moves by -z along this axis
+                K = np.zeros(n)
+                K[0], K[1] = (math.cos(st.a), math.sin(st.a)) if k == 0 else (-math.sin(st.a), math.cos(st.a))
+                out[names[k]] = "rejected"
+            if out[names[k]] == "rejected":
+                self.rejecting_s[k] += dt
+            if K is not None:
+                I_KH = np.eye(n) - np.outer(K, h)
+                self.x = self.x + K * y
+                self.P = (I_KH @ self.P @ I_KH.T + np.outer(K, K) * R - I_KH @ np.outer(C, K)
+                          - np.outer(K, C) @ I_KH.T)
+                cn = I_KH @ cn - np.outer(K, g[k] @ V)
+                w = [wv if wv is None else I_KH @ wv for wv in w]
+                w.append(K * q * dt * dt / 2)
+            else:
+                w.append(None)
+        # carry the velocities to the interval's end
+        Tm = np.eye(n)
+        for k in (0, 1):
+            Tm[iu[k], ib[k]] = -dt
+        P = Tm @ self.P @ Tm.T
+        for k in (0, 1):
+            P[iu[k], iu[k]] += q * dt
+            if w[k] is not None:
+                tw = Tm @ w[k]
+                P -= np.outer(tw, _e(iu[k], n)) + np.outer(_e(iu[k], n), tw)
+            self.x[iu[k]] += du[k]
+        self.P = P
+        self._feedback()
         return out
 
     def _ogc_compass_var(self, dt, o, age):
@@ -339,7 +479,7 @@ class ReferenceIKF:
         if self.block:
             z, H, R, var = self._ogcd_row(dt, compass, o, age)
         else:
-            H = _e(2)
+            H = _e(2, self.n)
             var = self._ogc_compass_var(dt, o, age)
             R = var * max(1.0, 2.0 * max(noise.compass_correlation_time_s,
                                          min(self._dwell(dt), noise.compass_dwell_max_s)) / dt)

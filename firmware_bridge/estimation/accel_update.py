@@ -284,7 +284,7 @@ class UpdateC:
                     c -= k_prev * sum(prev.noise_row[i] * variances[i] * g[i] for i in range(3))
             u = p.dot(h) + c
             s = float(h.dot(p.dot(h))) + row.r_m2 + 2.0 * float(h.dot(c))
-            y = row.innovation_m
+            y = row.innovation_m - float(h.dot(dx))  # sequential: after what the other channel changed
             nis = y * y / s
             nis_out[name] = nis
             k: np.ndarray | None
@@ -303,7 +303,10 @@ class UpdateC:
                 p[:, [iu, ib]] = 0.0
                 p[iu, iu] = self.noise.accel_velocity_reset_std_m_s ** 2
                 p[ib, ib] = self.noise.accel_prior_bias_std_m_s2 ** 2
-                dx[iu] += row.encoder_m / inc.dt_s - u_hat[ch] - row.du_m_s
+                dx[iu] = row.encoder_m / inc.dt_s - u_hat[ch] - row.du_m_s  # carried below: E / dt
+                for wv in w:  # the restarted states are correlated with nothing
+                    if wv is not None:
+                        wv[[iu, ib]] = 0.0
                 outcomes[name] = "reset"
                 self.rejecting_s[ch] = 0.0
             elif at_rest:  # nothing moved: the accelerometer is the one that is off; nothing is fused
