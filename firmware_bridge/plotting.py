@@ -15,7 +15,7 @@ from firmware_bridge.angles import wrap_pi
 __all__ = ["plot_run"]
 
 COLORS = {"truth": "black", "odometry": "tab:cyan", "gyro": "tab:red", "og": "tab:blue", "ogc": "tab:green",
-          "ogcd": "tab:purple", "compass": "tab:orange"}
+          "ogcd": "tab:purple", "oga": "tab:olive", "ogca": "tab:brown", "compass": "tab:orange"}
 
 
 def plot_run(result: Any, path: str) -> None:

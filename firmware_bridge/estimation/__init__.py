@@ -9,6 +9,7 @@ Modules, one concept each::
     fast.py         the structure-exploiting covariance arithmetic used by ikf.py
     blocks.py       StateBlock, StateLayout: optional blocks of error states after the nine, per mode
     deviation.py    the compass block (offset error, deviation, latency) and ogcd's update B
+    accel_update.py the accelerometer block (velocity, bias per axis) and update C of oga, ogca
     ikf.py          FilterConfig, IndirectKalmanFilter, StepResult
     batched.py      BatchedIKF: N filters as arrays (Monte Carlo, sweeps)
     calibration.py  Calibration: the five learnt parameters and their JSON file
