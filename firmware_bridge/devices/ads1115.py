@@ -65,12 +65,7 @@ class Ads1115:
             hi, lo = data
             if type(hi) is int and type(lo) is int and 0 <= hi <= 255 and 0 <= lo <= 255:
                 return (hi << 8) | lo
-        return self._check_word(pointer, data)
-
-    def _check_word(self, pointer: int, data: Any) -> int:
-        """A register read that is not two plain ints 0..255: the general check (bool, numpy
-        ints, tuples ... or garbage, a DecodeError counted in ``bad_data``)."""
-        try:
+        try:  # anything else: the general check (bool, numpy ints, tuples ... or garbage)
             values = list(data)
             ok = len(values) == 2 and all(isinstance(v, int) and 0 <= v <= 255 for v in values)
         except TypeError:
@@ -114,15 +109,7 @@ class Ads1115:
 
     def read_conversion_raw(self) -> int:
         """The Conversion register as a signed int16 (-32768..32767)."""
-        try:  # the gyro's per-sample read (100 Hz, every recorded read in a replay): _read_register inlined
-            data = self.bus.read_i2c_block_data(self.address, ads.PTR_CONVERSION, 2)
-        except OSError as exc:
-            raise self._fail(exc) from exc
-        if type(data) is list and len(data) == 2 and type(data[0]) is int and type(data[1]) is int \
-                and 0 <= data[0] <= 255 and 0 <= data[1] <= 255:
-            word = (data[0] << 8) | data[1]
-        else:
-            word = self._check_word(ads.PTR_CONVERSION, data)
+        word = self._read_register(ads.PTR_CONVERSION)
         self.stats["reads"] += 1
         return word - 0x10000 if word & 0x8000 else word
 
