@@ -166,7 +166,8 @@ def _start_passthrough(cfg: BridgeConfig, station: Station, capture: Any) -> Any
     return pt
 
 
-def _status_line(snap: dict[str, Any]) -> str:
+def _status_line(snap: dict[str, Any], *, final: bool = False) -> str:
+    """The status as one line; ``final`` (after the stop) labels the health as the last tick's."""
     t = snap["timing"]
     feeds = snap.get("feeds", {})
     ages = " ".join(f"{k}={v['age_s']:.2f}s" if v.get("age_s") is not None else f"{k}=never"
@@ -174,7 +175,8 @@ def _status_line(snap: dict[str, Any]) -> str:
     est = next(iter(snap.get("estimate", {}).values()), None)
     pose = f"pose=({est['x_m']:.3f},{est['y_m']:.3f},{est['theta_rad']:.3f}) valid={est['valid']}" if est else "pose=-"
     r = snap["robot"]
-    return (f"robot={r['state']} model={r['model']} odometry={r['odometry_source']} health={snap['health']} "
+    return (f"robot={r['state']} model={r['model']} odometry={r['odometry_source']} "
+            f"{'health_at_last_tick' if final else 'health'}={snap['health']} "
             f"{pose} ticks={t['ticks']} "
             f"late p50/p99/max={t['lateness_p50_ms']:.2f}/{t['lateness_p99_ms']:.2f}/{t['lateness_max_ms']:.2f} ms "
             f"compute p99={t['compute_p99_ms']:.2f} ms overruns={t['overruns']} ages: {ages} "
@@ -396,10 +398,7 @@ def _log_status(station: Station, sinks: SinkSet, started: float, as_json: bool,
         print(json.dumps({"status": snap, "final": True} if final else {"status": snap}, default=str),
               file=sys.stderr, flush=True)
     else:
-        line = _status_line(snap)
-        if final:
-            line = line.replace(" health=", " health_at_last_tick=", 1)
-        log.info("%s: %s", "final status (stopped)" if final else "status", line)
+        log.info("%s: %s", "final status (stopped)" if final else "status", _status_line(snap, final=final))
 
 
 def _drive_mission(station: Station, cfg: BridgeConfig, stop: threading.Event) -> None:
