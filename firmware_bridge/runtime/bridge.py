@@ -208,10 +208,8 @@ class NavigationBridge:
         """
         self.counts["ticks"] += 1
         health = inputs.health
-        current = self.health.state
         for device, state in health.items():
-            if current.get(device) != state:  # nearly every tick: no change
-                self.health.set(device, state)
+            self.health.set(device, state)
         if health.get("encoders") == "stuck":
             self.counts["encoders_stuck"] += 1
         if health.get("compass") == "stuck":
