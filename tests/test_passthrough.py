@@ -263,12 +263,19 @@ def test_with_fused_pose_the_sips_carry_the_bridges_estimate(tcp_run):
                           round(r["theta_rad"] / unit) % 4096), r)
     sips = tcp_run["sips"][5:]
     assert all(f[:3] in fused for _, f, _ in sips)  # every one is a record of the bridge, exactly
-    # and not the robot's own pose: the heading turned by 0.357/0.40 of what the controller says, for
-    # the same controller cycle (the record's time is its packets' arrival)
-    record = fused[sips[-1][1][:3]]
-    raw_theta = max((t, th) for t, th in tcp_run["raw"] if t <= record["t"])[1]
-    assert record["theta_rad"] > 0.3
-    assert record["theta_rad"] / raw_theta == pytest.approx(0.357 / 0.40, abs=0.01)
+    # and not the robot's own pose: between two SIPs the fused heading turned by 0.357/0.40 of what the
+    # controller says over the same controller cycles. A record is paired with the controller's SIP of
+    # its own cycle: the one that arrived nearest to it (SIPs come every 100 ms, a record's time is its
+    # packets' arrival). Increments, not headings: the controller turned before the filter started.
+    def controller_theta(record):
+        t, theta = min(tcp_run["raw"], key=lambda raw: abs(raw[0] - record["t"]))
+        assert abs(t - record["t"]) < 0.03, "no controller SIP in the record's cycle"
+        return theta
+    first, last = fused[sips[0][1][:3]], fused[sips[-1][1][:3]]
+    turned_fused = last["theta_rad"] - first["theta_rad"]
+    turned_controller = controller_theta(last) - controller_theta(first)
+    assert turned_controller > 0.25  # 4096 units a turn: one unit is under 0.6 % of this
+    assert turned_fused / turned_controller == pytest.approx(0.357 / 0.40, abs=0.01)
 
 
 def test_after_the_applications_seto_its_fused_pose_starts_from_zero(tcp_run):
