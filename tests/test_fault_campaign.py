@@ -13,6 +13,8 @@ import pytest
 
 from emulators.faults import STANDARD_CAMPAIGN, Fault, format_table, run_campaign
 
+pytestmark = pytest.mark.campaign(cpu_s=7)  # scheduled first (tests/conftest.py)
+
 
 @pytest.fixture(scope="module")
 def campaign():

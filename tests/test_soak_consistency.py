@@ -17,6 +17,8 @@ import pytest
 from emulators.faults import consistency_summary, run_soak
 from firmware_bridge.estimation.consistency import chi2_quantile
 
+pytestmark = pytest.mark.campaign(cpu_s=10)  # scheduled first (tests/conftest.py)
+
 DURATION_S = 900.0
 
 

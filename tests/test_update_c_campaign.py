@@ -25,6 +25,8 @@ from firmware_bridge import cli
 from firmware_bridge.config import default_config
 from firmware_bridge.runtime.simulate import RunSpec, chi2_mean_bounds, simulation_config
 
+pytestmark = pytest.mark.campaign(cpu_s=66)  # scheduled first (tests/conftest.py)
+
 MODES = ("og", "ogc", "ogca", "oga")
 N_SLIPPERY, N_TODAY = 8, 6
 SEED0 = 401
