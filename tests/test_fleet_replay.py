@@ -111,6 +111,10 @@ def test_three_captures_of_two_robots_give_one_row_each_equal_to_their_own_repla
         for device in ("robot", "encoders", "gyro", "compass"):
             assert row[f"{device}_ok_fraction"] == pytest.approx(
                 sum(r["health"][device] == "ok" for r in recs) / len(recs), rel=1e-12)
+        # no accelerometer on these robots, no update C in ogc: null, not a zero that reads as "never ok"
+        assert row["accel_ok_fraction"] is None
+        assert all(row[f"{c}"] is None for c in ("update_c_applied", "update_c_rejected", "update_c_acceptance",
+                                                  "update_c_lat_applied", "nis_c_mean", "nis_c_lat_mean"))
         assert row["compass_failures"] == 0 and row["decode_drops"] == sum(
             v for k, v in summary["stats"].items() if k.startswith("p2os_"))
         assert row["distance_m"] == pytest.approx(_distance_from_tick_events(path), rel=1e-12)
@@ -133,3 +137,32 @@ def test_a_folder_with_a_corrupt_capture_still_writes_the_others_and_names_it(ca
     assert len(failed) == 1 and "failed 2 times" in failed[0] and "firmware-bridge: replay:" in failed[0]
     rows = pq.read_table(tmp_path / "f.parquet").to_pylist()
     assert sorted(Path(r["file"]).stem for r in rows) == ["alpha-1", "bravo-1"]
+
+
+def test_update_c_columns_count_the_records_of_the_accelerometer_modes(tmp_path):
+    """One capture with the accelerometer, modes og and ogca: ogca's row counts its updates C (along and across
+    the track) as its JSON lines do; og's row, on the same robot, has none (null) but the accelerometer's health."""
+    cap = tmp_path / "ogca.pcapng"
+    simulate_run(RunSpec(route="rectangle", seed=5, modes=("og", "ogca"), capture_path=str(cap)))
+    proc = _cli(["replay", str(cap), "--summary", str(tmp_path / "f.parquet"), "--out", str(tmp_path / "jsonl"),
+                 "--modes", "og,ogca", "--workers", "1"], tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    rows = {r["mode"]: r for r in pq.read_table(tmp_path / "f.parquet").to_pylist()}
+    recs = _records(tmp_path / "jsonl" / "ogca.jsonl")
+    assert set(rows) == {"og", "ogca"}
+    for mode, row in rows.items():
+        mine = [r for r in recs if r["mode"] == mode]
+        assert row["accel_ok_fraction"] == pytest.approx(
+            sum(r["health"]["accel"] == "ok" for r in mine) / len(mine), rel=1e-12)
+        assert row["accel_ok_fraction"] > 0.9
+    og = rows["og"]
+    assert og["update_c_applied"] is None and og["update_c_lat_rejected"] is None and og["nis_c_mean"] is None
+    row, mine = rows["ogca"], [r for r in recs if r["mode"] == "ogca"]
+    for key, col in (("C", "c"), ("C_lat", "c_lat")):
+        applied = sum(r["updates"][key] == "applied" for r in mine)
+        rejected = sum(r["updates"][key] == "rejected" for r in mine)
+        assert (row[f"update_{col}_applied"], row[f"update_{col}_rejected"]) == (applied, rejected)
+        assert applied > 500  # a lap of 10 Hz ticks, nearly all applied on today's floor
+        assert row[f"update_{col}_acceptance"] == pytest.approx(applied / (applied + rejected), rel=1e-12)
+        nis = [r["nis"][key] for r in mine if r["nis"][key] is not None]
+        assert row[f"nis_{col}_mean"] == pytest.approx(sum(nis) / len(nis), rel=1e-12)

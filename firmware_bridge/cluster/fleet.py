@@ -34,7 +34,10 @@ from firmware_bridge.runtime.simulate import CALIBRATION_NAMES
 
 __all__ = ["ReplayTask", "run_replay_task", "fleet_captures", "fleet_command", "FLEET_COLUMNS", "DEVICES"]
 
-DEVICES = ("robot", "encoders", "gyro", "compass")
+DEVICES = ("robot", "encoders", "gyro", "compass", "accel")
+#: the updates a record may carry: A and B in every mode's record, C (along the track) and C_lat (across it)
+#: only in oga and ogca's (estimation/accel_update.py); a row's columns of an update it lacks are null
+UPDATES = ("A", "B", "C", "C_lat")
 _ROTATED = re.compile(r"^(?P<stem>.+)\.(?P<n>\d+)\.pcapng$")
 
 
@@ -82,7 +85,16 @@ FLEET_COLUMNS: list[Column] = [
     Column("compass_failures", "int64", "times the compass state became failed"),
     Column("nis_a_mean", "float64", "mean NIS of update A (applied and rejected)"),
     Column("nis_b_mean", "float64", "mean NIS of update B"),
-] + [Column(f"{d}_ok_fraction", "float64", f"fraction of ticks with {d} ok") for d in DEVICES] + [
+    Column("update_c_applied", "int64", "updates C along the track applied (null: a mode without C)"),
+    Column("update_c_rejected", "int64", "... rejected (a slip the accelerometer saw)"),
+    Column("update_c_acceptance", "float64", "applied / (applied + rejected); null without any"),
+    Column("update_c_lat_applied", "int64", "updates C across the track applied (null: a mode without C)"),
+    Column("update_c_lat_rejected", "int64", "... rejected"),
+    Column("update_c_lat_acceptance", "float64", "applied / (applied + rejected); null without any"),
+    Column("nis_c_mean", "float64", "mean NIS of update C along the track"),
+    Column("nis_c_lat_mean", "float64", "mean NIS of update C across it"),
+] + [Column(f"{d}_ok_fraction", "float64", f"fraction of ticks with {d} ok (null: no such device in the run)")
+     for d in DEVICES] + [
     Column("decode_drops", "int64", "P2OS decoder drops (bad checksums, garbage, ...)"),
     Column("bad_records", "int64", "capture records that could not be replayed"),
     Column("warnings", "int64", "replay warnings"),
@@ -95,8 +107,9 @@ class _ModeCounts:
     def __init__(self) -> None:
         self.records = 0
         self.updates: Counter[str] = Counter()
-        self.nis_sum = {"A": 0.0, "B": 0.0}
-        self.nis_n = {"A": 0, "B": 0}
+        self.nis_sum = dict.fromkeys(UPDATES, 0.0)
+        self.nis_n = dict.fromkeys(UPDATES, 0)
+        self.seen: set[str] = set()  # the updates and devices the records carried
         self.ok: Counter[str] = Counter()
         self.compass_failures = 0
         self._compass_state = "ok"
@@ -104,14 +117,18 @@ class _ModeCounts:
 
     def add(self, rec: Mapping[str, Any]) -> None:
         self.records += 1
-        for key in ("A", "B"):
-            self.updates[f"{key}:{rec['updates'][key]}"] += 1
-            nis = rec["nis"][key]
+        for key, outcome in rec["updates"].items():
+            self.seen.add(key)
+            self.updates[f"{key}:{outcome}"] += 1
+            nis = rec["nis"].get(key)
             if nis is not None:
                 self.nis_sum[key] += nis
                 self.nis_n[key] += 1
+        health = rec["health"]
         for device in DEVICES:
-            self.ok[device] += rec["health"].get(device) == "ok"
+            if device in health:
+                self.seen.add(device)
+                self.ok[device] += health[device] == "ok"
         state = rec["compass_state"]
         if state == "failed" and self._compass_state != "failed":
             self.compass_failures += 1
@@ -146,11 +163,19 @@ def _row(path: str, mode: str, counts: _ModeCounts, summary: Mapping[str, Any], 
         "bad_records": stats.get("undecodable_records", 0) + stats.get("bad_records", 0),
         "warnings": len(summary["warnings"]),
     }
+    for key in ("C", "C_lat"):
+        col = key.lower()
+        carried = key in counts.seen
+        applied, rejected = u[f"{key}:applied"], u[f"{key}:rejected"]
+        row[f"update_{col}_applied"] = applied if carried else None
+        row[f"update_{col}_rejected"] = rejected if carried else None
+        row[f"update_{col}_acceptance"] = _ratio(applied, applied + rejected)
+        row[f"nis_{col}_mean"] = _ratio(counts.nis_sum[key], counts.nis_n[key])  # type: ignore[arg-type]
     for name in CALIBRATION_NAMES:
         row[name] = (last.get("calib") or {}).get(name)
         row[f"{name}_sigma"] = (last.get("calib_sigma") or {}).get(name)
     for device in DEVICES:
-        row[f"{device}_ok_fraction"] = _ratio(counts.ok[device], counts.records)
+        row[f"{device}_ok_fraction"] = _ratio(counts.ok[device], counts.records) if device in counts.seen else None
     return row
 
 
