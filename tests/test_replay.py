@@ -113,9 +113,30 @@ def test_realtime_daemon_capture_replays_to_its_jsonl(tmp_path):
     for a, b in zip(live, replayed):
         b = json.loads(json.dumps(b))  # the same JSON round trip the sink did
         assert {k: a[k] for k in keys} == {k: b[k] for k in keys}
-    # its own recomputation from the bytes alone stays within micro-radians per tick
+    # its own recomputation from the bytes alone stays within micro-radians per tick, over the same samples:
+    # a tick whose live gather counted another number of gyro samples than the capture holds before it (a
+    # sample captured before the tick reached the feed after its gather, on a loaded machine) is counted apart
     assert result.stats["dpsi_disagreements"] == 0
+    other = result.stats["dpsi_ticks_other_samples"]
+    assert len(result.dpsi_diffs_rad) >= 10 and len(result.dpsi_diffs_rad) >= 4 * other
     assert result.stats["dpsi_max_diff_nrad"] < 100_000
+    # and the count is the recorded gyro_n against the replayed feed's: one tick's count edited (same length,
+    # so the blocks stay whole) is one tick more counted apart, one compared less, the estimates unchanged
+    raw = bytearray(cap.read_bytes())
+    tick = raw.index(b'"kind":"tick"', len(raw) // 2)
+    while raw.rindex(b'"inc":', 0, tick) < raw.rindex(b'"gyro_n":', 0, tick) or \
+            raw[raw.rindex(b'"inc":', 0, tick) + 6] != ord("["):  # a tick with an increment (keys are sorted)
+        tick = raw.index(b'"kind":"tick"', tick + 1)
+    at = raw.rindex(b'"gyro_n":', 0, tick) + len(b'"gyro_n":')
+    while chr(raw[at + 1]).isdigit():
+        at += 1
+    raw[at] = ord("1") if raw[at] != ord("1") else ord("2")  # the count's last digit
+    edited = tmp_path / "edited.pcapng"
+    edited.write_bytes(bytes(raw))
+    again = replay_capture(edited, cfg)
+    assert again.identical_to_capture is True
+    assert again.stats["dpsi_ticks_other_samples"] == other + 1
+    assert len(again.dpsi_diffs_rad) == len(result.dpsi_diffs_rad) - 1
 
 
 def _wrapped_diff(a: float, b: float) -> float:

@@ -243,6 +243,13 @@ class CaptureReplay:
     def _check_gyro(self, inputs: TickInputs) -> None:
         inc = inputs.increment
         if inc is not None and inc.t1_s > inc.t0_s:
+            gyro = self.station.bridge.gyro
+            if gyro is not None and gyro.received != inputs.gyro_samples:
+                # the live feed had another count of samples at its gather than the capture holds before the
+                # tick: a sample read (and captured) before the tick reached the feed after it (a loaded
+                # machine); the two integrals are over different samples, so they are counted, not compared
+                self.result.stats["dpsi_ticks_other_samples"] += 1
+                return
             self.result.compare_gyro(self.station.bridge.gyro_increment(inc.t0_s, inc.t1_s), inputs.dpsi_rad)
 
     def run(self) -> ReplayResult:
