@@ -120,6 +120,7 @@ class ReferenceIKF:
             self.q_block = np.array([rw] * 5 + [noise.compass_lag_rw_std_s_per_rtsec ** 2])
         # modes oga, ogca: the accelerometer's block (u_x, b_x, u_y, b_y), truth - estimate
         self.accel = config.mode in ("oga", "ogca")
+        self.slip = False
         if self.accel:
             self.n = n = N + 4
             p = np.pad(p, ((0, 4), (0, 4)))
@@ -129,6 +130,15 @@ class ReferenceIKF:
             rw = noise.accel_bias_rw_std_m_s2_per_rtsec ** 2
             self.q_block = np.array([0.0, rw, 0.0, rw])
             self.rejecting_s = [0.0, 0.0]
+            # with the floor's slip configured: the slip fraction f after them (truth - estimate), the share
+            # of the encoders' translation the robot did not make, Gauss-Markov in wheel travel
+            self.slip = noise.accel_slip_std > 0.0
+            if self.slip:
+                self.n = n = N + 5
+                p = np.pad(p, ((0, 1), (0, 1)))
+                p[N + 4, N + 4] = noise.accel_slip_std ** 2
+                self.c = np.zeros(5)
+                self.q_block = np.append(self.q_block, 0.0)
         self.P = p
         self.x = np.zeros(n)
         self.state = "ok"
@@ -186,7 +196,7 @@ class ReferenceIKF:
         # what update C needs of this step: the rotation and distance with their error and noise rows
         self.step_c = SimpleNamespace(dt=dt, ds=ds, a=a, rho=dpsi if gyro else dth_o,
                                       d_rho=d_dpsi if gyro else d_dth_o, n_rho=n_dpsi if gyro else n_dth_o,
-                                      d_ds=d_ds, n_ds=n_ds, G=G, at_rest=sr == 0.0 and sl == 0.0)
+                                      d_ds=d_ds, n_ds=n_ds, G=G, at_rest=sr == 0.0 and sl == 0.0, sr=sr, sl=sl)
         V = np.diag([noise.encoder_var_m2_per_m * abs(sr), noise.encoder_var_m2_per_m * abs(sl),
                      noise.gyro_arw_rad_per_rtsec ** 2 * dt if gyro else 0.0])
         Q = G @ V @ G.T
@@ -249,9 +259,13 @@ class ReferenceIKF:
             Q = np.block([[Q, np.zeros((N, 6))], [np.zeros((6, N)), np.diag(self.q_block * dt)]])
             a = {k: (np.concatenate([v, np.zeros(6)]) if k in ("H", "C") else v) for k, v in a.items()}
         if self.accel:  # the velocities: no noise in the prediction (added when carried); the biases walk
-            F = np.block([[F, np.zeros((N, 4))], [np.zeros((4, N)), np.eye(4)]])
-            Q = np.block([[Q, np.zeros((N, 4))], [np.zeros((4, N)), np.diag(self.q_block * dt)]])
-            a = {k: (np.concatenate([v, np.zeros(4)]) if k in ("H", "C") else v) for k, v in a.items()}
+            m = self.n - N
+            F = np.block([[F, np.zeros((N, m))], [np.zeros((m, N)), np.eye(m)]])
+            Q = np.block([[Q, np.zeros((N, m))], [np.zeros((m, N)), np.diag(self.q_block * dt)]])
+            a = {k: (np.concatenate([v, np.zeros(m)]) if k in ("H", "C") else v) for k, v in a.items()}
+            if self.slip:  # the translation's error d_dS gains f dS: x' = x + d_dS cos a, y' likewise
+                st = self.step_c
+                F[0, N + 4], F[1, N + 4] = st.ds * math.cos(st.a), st.ds * math.sin(st.a)
         self.x = F @ self.x
         self.P = F @ self.P @ F.T + Q
         out = {"A": "off", "B": "off"}
@@ -310,7 +324,10 @@ class ReferenceIKF:
 
         d_rho, d_ds = pad(st.d_rho), pad(st.d_ds)
         n_rho, n_ds, rho = st.n_rho, st.n_ds, st.rho
-        e_x = st.ds - ry * rho
+        f0 = self.c[4] if self.slip else 0.0
+        if self.slip:  # the robot went (1 - f) of the encoders' translation: dS's error gains f dS
+            d_ds[N + 4] = st.ds
+        e_x = st.ds * (1.0 - f0) - ry * rho
         e = (e_x, rx * rho)
         if acc is None or acc.saturated > 0:
             for k in (0, 1):  # restart from the encoders
@@ -318,6 +335,9 @@ class ReferenceIKF:
                 self.P[:, iu[k]] = 0.0
                 self.P[iu[k], iu[k]] = noise.accel_velocity_reset_std_m_s ** 2
                 self.c[iu[k] - N] = e[k] / dt
+            self._slip_step(f0)
+            self.c = self.c + self.x[N:]
+            self.x = np.zeros(self.n)
             return dict.fromkeys(names, "skipped")
         d_ex, n_ex = d_ds - ry * d_rho, n_ds - ry * n_rho
         u, b = self.c[[0, 2]], self.c[[1, 3]]
@@ -386,8 +406,28 @@ class ReferenceIKF:
                 P -= np.outer(tw, _e(iu[k], n)) + np.outer(_e(iu[k], n), tw)
             self.x[iu[k]] += du[k]
         self.P = P
+        self._slip_step(f0)
         self._feedback()
         return out
+
+    def _slip_step(self, f0):
+        """The slip fraction over this step (with the floor's slip configured): the nav's position back by
+        the share f0 dS the estimate had when the step was predicted (what C learnt of f since reached the
+        position through P), then f carried over the step's wheel travel d: f' = phi f, phi = exp(-d/L),
+        its error likewise plus a drive of variance sigma^2 (1 - phi^2) (stationary at sigma)."""
+        if not self.slip:
+            return
+        st, noise = self.step_c, self.cfg.noise
+        self.nav.x_m -= f0 * st.ds * math.cos(st.a)
+        self.nav.y_m -= f0 * st.ds * math.sin(st.a)
+        phi = math.exp(-(abs(st.sr) + abs(st.sl)) / 2.0 / noise.accel_slip_length_m)
+        j = N + 4
+        f_now = self.c[4] + self.x[j]
+        self.x[j] = phi * f_now - self.c[4]
+        Phi = np.eye(self.n)
+        Phi[j, j] = phi
+        self.P = Phi @ self.P @ Phi.T
+        self.P[j, j] += noise.accel_slip_std ** 2 * (1.0 - phi * phi)
 
     def _ogc_compass_var(self, dt, o, age):
         """One reading's variance in ogc: the residual noise, the deviation it does not estimate, the timing.

@@ -64,10 +64,13 @@ def _with_accelerometer(seed: int, n: int, lever: tuple[float, float]):
         yield (t, dt, dl, dr, dpsi, comp), acc
 
 
-@pytest.mark.parametrize("mode, lever", [("ogca", (0.0, 0.0)), ("ogca", (0.10, 0.05)), ("oga", (0.10, -0.04))])
-def test_update_c_equals_the_dense_reference(mode, lever):
-    """oga/ogca against the reference written from docs/update-c.md, every outcome of C exercised."""
-    cfg = FilterConfig(mode=mode, accel_lever_arm_m=lever)
+@pytest.mark.parametrize("mode, lever, slip", [("ogca", (0.0, 0.0), 0.0), ("ogca", (0.10, 0.05), 0.0),
+                                               ("oga", (0.10, -0.04), 0.0), ("ogca", (0.10, 0.05), 0.012)])
+def test_update_c_equals_the_dense_reference(mode, lever, slip):
+    """oga/ogca against the reference written from docs/update-c.md, every outcome of C exercised; with
+    ``slip`` the floor's slip fraction is a state (``accel_slip_std``)."""
+    noise = NoiseConfig(accel_slip_std=slip, accel_slip_length_m=0.125) if slip else NoiseConfig()
+    cfg = FilterConfig(mode=mode, accel_lever_arm_m=lever, noise=noise)
     fast = IndirectKalmanFilter(cfg, pose=(0.5, -1.0, 3.0))
     ref = ReferenceIKF(cfg, pose=(0.5, -1.0, 3.0))
     seen = set()
@@ -76,7 +79,7 @@ def test_update_c_equals_the_dense_reference(mode, lever):
         outcome = ref.step(*inputs, acc=acc)
         assert dict(res.updates) == outcome
         seen.update(outcome.items())
-        assert fast.P.shape == ref.P.shape == (13, 13)
+        assert fast.P.shape == ref.P.shape == ((14, 14) if slip else (13, 13))
         assert _normalised_cov_diff(fast.P, ref.P) < 1e-12
         for name in ("x_m", "y_m", "theta_rad", "theta_gyro_rad", "eps_r", "eps_l", "b_m", "eps_g",
                      "bias_g_rad_s"):
@@ -138,10 +141,11 @@ def test_update_c_jacobian_matches_finite_differences(point, which, gyro):
         inc = propagate(nav, KIND_ODOMETRY, DT, d_left, d_right, dpsi if gyro else None, B_NOM)
         u_hat = (u_true[0] - delta[9], u_true[1] - delta[11])
         b_hat = (b_true[0] - delta[10], b_true[1] - delta[12])
-        rows = au.update_c_rows(inc, ds, dv, u_hat, b_hat, lever, noise)
+        # the slip fraction (a state with the floor's slip configured): the truth's is 0 here
+        rows = au.update_c_rows(inc, ds, dv, u_hat, b_hat, lever, noise, slip_hat=-delta[13])
         return rows[0].innovation_m, rows[1].innovation_m
 
-    zero = np.zeros(13)
+    zero = np.zeros(14)
     z0 = z(zero)
     assert abs(z0[0]) < 1e-15  # the truth predicts its own translation along the track
     assert abs(z0[1]) <= abs(w * a_c) * DT ** 3 / 12 + 1e-15  # across: the interval's mean velocity (the note)
@@ -153,12 +157,13 @@ def test_update_c_jacobian_matches_finite_differences(point, which, gyro):
     h = 1e-6
     rel = 0.0 if which == "nominal" else 1.5 * 0.005
     for ch, (row, (iu, ib)) in enumerate(zip(rows, ((9, 10), (11, 12)))):
-        analytic = np.zeros(13)
+        analytic = np.zeros(14)
         for col, v in row.h_base:
             analytic[col] = v
         analytic[iu], analytic[ib] = row.h_block
-        for k in (3, 4, 5, 7, 8, 9, 10, 11, 12):
-            e = np.zeros(13)
+        analytic[13] = row.h_slip
+        for k in (3, 4, 5, 7, 8, 9, 10, 11, 12, 13):
+            e = np.zeros(14)
             e[k] = h
             num = (z(e)[ch] - z(-e)[ch]) / (2 * e[k])
             assert num == pytest.approx(analytic[k], rel=rel, abs=1e-9), (ch, k, num, analytic[k])

@@ -71,19 +71,22 @@ from typing import Any
 import numpy as np
 
 from . import model
-from .blocks import StateBlock, StateLayout
+from .blocks import Coupling, StateBlock, StateLayout
 from .fast import scalar_update
 from .nav import KIND_ODOMETRY, KIND_ODOMETRY_NO_GYRO, Increments
 from .noise import NoiseConfig
 from .state import N_STATES
 from .unobserved import RejectionRun
 
-__all__ = ["BLOCK_NAME", "STATES", "UPDATE_NAMES", "accel_block", "RowC", "update_c_rows", "gain_update",
-           "carry_velocities", "UpdateC"]
+__all__ = ["BLOCK_NAME", "STATES", "SLIP_STATE", "UPDATE_NAMES", "accel_block", "RowC", "update_c_rows",
+           "gain_update", "carry_velocities", "carry_slip", "UpdateC"]
 
 BLOCK_NAME = "accel"
 #: the block's states: the mounting point's velocity (x forward, y left) at the interval's start, the biases
 STATES = ("accel_ux_m_s", "accel_bx_m_s2", "accel_uy_m_s", "accel_by_m_s2")
+#: the fifth state when the floor's slip is configured (``accel_slip_std`` > 0): the fraction of the encoders'
+#: translation the wheel-axis centre did not make (a Gauss-Markov process in wheel travel)
+SLIP_STATE = "accel_slip"
 #: the result's keys of the two channels: along the track, across it
 UPDATE_NAMES = ("C", "C_lat")
 _OFFSETS = ((0, 1), (2, 3))  # (u, b) of each channel within the block
@@ -91,11 +94,24 @@ _OFFSETS = ((0, 1), (2, 3))  # (u, b) of each channel within the block
 Row = dict[int, float]
 
 
+def _slip_coupling(inc: Increments) -> tuple[float, float]:
+    """F entries of the slip fraction in the position rows: the estimate's translation less the true one is
+    ``df dS`` along the step's midpoint heading."""
+    return inc.ds_m * math.cos(inc.heading_mid_rad), inc.ds_m * math.sin(inc.heading_mid_rad)
+
+
 def accel_block(noise: NoiseConfig) -> StateBlock:
     """The ``accel`` block: the velocities (their noise added as they are carried, :func:`carry_velocities`:
-    no random walk in the prediction) and the biases (random constants with a small random walk)."""
+    no random walk in the prediction) and the biases (random constants with a small random walk); with
+    ``accel_slip_std`` > 0 the slip fraction after them (its Gauss-Markov step in :func:`carry_slip`; it
+    enters the position rows of F)."""
     v0, b0 = noise.accel_prior_velocity_std_m_s ** 2, noise.accel_prior_bias_std_m_s2 ** 2
     rw = noise.accel_bias_rw_std_m_s2_per_rtsec ** 2
+    if noise.accel_slip_std > 0.0:
+        return StateBlock(BLOCK_NAME, STATES + (SLIP_STATE,), (0.0,) * 5, (v0, b0, v0, b0, noise.accel_slip_std ** 2),
+                          (0.0, rw, 0.0, rw, 0.0), coupling=Coupling(((0, 4), (1, 4)), _slip_coupling),
+                          description="the accelerometer's mounting point: velocity at the interval's start "
+                                      "(m/s) and bias (m/s^2), x forward and y left; the wheels' slip fraction")
     return StateBlock(BLOCK_NAME, STATES, (0.0, 0.0, 0.0, 0.0), (v0, b0, v0, b0), (0.0, rw, 0.0, rw),
                       description="the accelerometer's mounting point: velocity at the interval's start "
                                   "(m/s) and bias (m/s^2), x forward and y left")
@@ -114,6 +130,7 @@ class RowC:
     var_dv: float  # var(n_dv) = q dt
     cov_ds_dv: float  # cov(n_ds, n_dv) = q dt^2 / 2
     encoder_m: float  # E, the encoders' translation of the mounting point on this axis
+    h_slip: float = 0.0  # at the slip fraction (when it is a state): dE/df
 
 
 def _rotation(inc: Increments) -> tuple[float, Row, tuple[float, float, float]]:
@@ -140,7 +157,7 @@ def _noise(*terms: tuple[float, tuple[float, float, float]]) -> tuple[float, flo
 def update_c_rows(inc: Increments, ds_m: tuple[float, float], dv_m_s: tuple[float, float],
                   u_hat_m_s: tuple[float, float], bias_hat_m_s2: tuple[float, float],
                   lever_arm_m: tuple[float, float], noise: NoiseConfig,
-                  variances: tuple[float, float, float] | None = None) -> tuple[RowC, RowC]:
+                  variances: tuple[float, float, float] | None = None, slip_hat: float = 0.0) -> tuple[RowC, RowC]:
     """z, H, R and the noise row of both channels (x, y) for one interval (module docstring)."""
     if inc.kind not in (KIND_ODOMETRY, KIND_ODOMETRY_NO_GYRO):
         raise ValueError("update C needs the odometry heading (kind 0 or 1)")
@@ -152,7 +169,7 @@ def update_c_rows(inc: Increments, ds_m: tuple[float, float], dv_m_s: tuple[floa
     tau2 = noise.accel_delay_std_s ** 2
     half_dt2 = 0.5 * dt * dt
     wheels = {3: 0.5 * inc.ds_r_m, 4: 0.5 * inc.ds_l_m}
-    e_x = inc.ds_m - ry * rho
+    e_x = inc.ds_m * (1.0 - slip_hat) - ry * rho
     ex_err = dict(_combine((1.0, wheels), (-ry, rho_err)))
     ex_g = _noise((1.0, (0.5, 0.5, 0.0)), (-ry, rho_g))
     e_y = rx * rho
@@ -164,15 +181,17 @@ def update_c_rows(inc: Increments, ds_m: tuple[float, float], dv_m_s: tuple[floa
             du = dv_m_s[0] - bias_hat_m_s2[0] * dt + rx * rho * rho / dt
             h = _combine((1.0, ex_err), (-rx * rho, rho_err))
             g = _noise((1.0, ex_g), (-rx * rho, rho_g))
+            h_slip = inc.ds_m
         else:  # across it: the lever arm's swing r_x rho, the turn of the forward velocity rho E_x / 2
             encoder = e_y
             accel = u_hat_m_s[1] * dt + ds_m[1] - bias_hat_m_s2[1] * half_dt2 - 0.5 * rho * e_x
             du = dv_m_s[1] - bias_hat_m_s2[1] * dt - rho * e_x / dt
             h = _combine((rx + 0.5 * e_x, rho_err), (0.5 * rho, ex_err))
             g = _noise((rx + 0.5 * e_x, rho_g), (0.5 * rho, ex_g))
+            h_slip = 0.5 * rho * inc.ds_m
         r = g[0] * g[0] * var[0] + g[1] * g[1] * var[1] + g[2] * g[2] * var[2] + q * dt * dt * dt / 3.0 \
             + du * du * tau2
-        rows.append(RowC(encoder - accel, h, (dt, -half_dt2), r, g, du, q * dt, 0.5 * q * dt * dt, encoder))
+        rows.append(RowC(encoder - accel, h, (dt, -half_dt2), r, g, du, q * dt, 0.5 * q * dt * dt, encoder, h_slip))
     return rows[0], rows[1]
 
 
@@ -205,16 +224,28 @@ def carry_velocities(p: np.ndarray, cols: tuple[tuple[int, int], ...], dt_s: flo
     return out
 
 
+def carry_slip(p: np.ndarray, col: int, phi: float, drive_var: float) -> np.ndarray:
+    """P with the slip fraction carried over one step's wheel travel: ``df' = phi df + n``, ``var(n) =
+    drive_var`` (``phi = exp(-d / L)``, ``drive_var = sigma^2 (1 - phi^2)``: stationary at ``sigma``)."""
+    out = p.copy()
+    out[col, :] *= phi
+    out[:, col] *= phi
+    out[col, col] += drive_var
+    return out
+
+
 class UpdateC:
     """Update C of one filter: both channels, their gates, the rejections they owe (``step_accounted``)."""
 
     __slots__ = ("gate_chi2", "lever_arm_m", "noise", "n", "cols", "rejected", "runs", "counts", "_last_direction",
-                 "reset_after_s", "rejecting_s", "_gate_bias_var")
+                 "reset_after_s", "rejecting_s", "_gate_bias_var", "slip_col")
 
     def __init__(self, layout: StateLayout, noise: NoiseConfig, gate_chi2: float,
                  lever_arm_m: tuple[float, float], reset_after_s: float = 1.0) -> None:
         start = layout.columns(BLOCK_NAME).start
         self.n = layout.n_states
+        #: the slip fraction's column (None: not a state, accel_slip_std = 0)
+        self.slip_col = start + 4 if SLIP_STATE in layout.block(BLOCK_NAME).states else None
         self.cols = tuple((start + iu, start + ib) for iu, ib in _OFFSETS)
         self.gate_chi2 = gate_chi2
         self.lever_arm_m = (float(lever_arm_m[0]), float(lever_arm_m[1]))
@@ -237,7 +268,8 @@ class UpdateC:
         rx, ry = self.lever_arm_m
         out = p.copy()
         dx = np.zeros(self.n)
-        for (iu, _), e in zip(self.cols, (inc.ds_m - ry * rho, rx * rho)):
+        f_hat = 0.0 if self.slip_col is None else float(extra[self.slip_col - N_STATES])
+        for (iu, _), e in zip(self.cols, (inc.ds_m * (1.0 - f_hat) - ry * rho, rx * rho)):
             out[iu, :] = 0.0
             out[:, iu] = 0.0
             out[iu, iu] = self.noise.accel_velocity_reset_std_m_s ** 2
@@ -252,15 +284,19 @@ class UpdateC:
         self.rejected = [None, None]
         usable = (acc is not None and acc.saturated == 0
                   and math.isfinite(acc.ds_x_m + acc.ds_y_m + acc.dv_x_m_s + acc.dv_y_m_s))
+        f_hat = 0.0 if self.slip_col is None else float(extra[self.slip_col - N_STATES])
         if not usable:
             for name in UPDATE_NAMES:
                 self.counts[f"{name}_skipped"] += 1
             out, dx = self._restart(p, extra, inc)
+            if self.slip_col is not None:
+                dx += self._slip_step(inc, f_hat, f_hat)
+                out = self._carry_slip(out, inc)
             return dict.fromkeys(UPDATE_NAMES, "skipped"), dict.fromkeys(UPDATE_NAMES), out, dx
         u_hat = tuple(float(extra[iu - N_STATES]) for iu, _ in self.cols)
         b_hat = tuple(float(extra[ib - N_STATES]) for _, ib in self.cols)
         rows = update_c_rows(inc, (acc.ds_x_m, acc.ds_y_m), (acc.dv_x_m_s, acc.dv_y_m_s), u_hat, b_hat,  # type: ignore[arg-type]
-                             self.lever_arm_m, self.noise, variances)
+                             self.lever_arm_m, self.noise, variances, f_hat)
         pattern = model.G_PATTERN[inc.kind]
         at_rest = inc.ds_r_m == 0.0 and inc.ds_l_m == 0.0
         c_head, s_head = math.cos(inc.heading_mid_rad), math.sin(inc.heading_mid_rad)
@@ -275,6 +311,8 @@ class UpdateC:
             for col, v in row.h_base:
                 h[col] = v
             h[iu], h[ib] = row.h_block
+            if self.slip_col is not None:
+                h[self.slip_col] = row.h_slip
             c = np.zeros(self.n)  # cov(state, noise of z): the step's wheel/gyro noise as after the prediction,
             g = row.noise_row     # less what the other channel's update already did with it
             for (r_, src), value in zip(pattern, g_entries):
@@ -329,7 +367,30 @@ class UpdateC:
         p = carry_velocities(p, self.cols, inc.dt_s, (rows[0].var_dv, rows[1].var_dv), tuple(w))
         for (iu, _), row in zip(self.cols, rows):
             dx[iu] += row.du_m_s
+        if self.slip_col is not None:
+            dx += self._slip_step(inc, f_hat, f_hat + float(dx[self.slip_col]))
+            p = self._carry_slip(p, inc)
         return outcomes, nis_out, p, dx
+
+    def _phi(self, inc: Increments) -> float:
+        return math.exp(-0.5 * (abs(inc.ds_r_m) + abs(inc.ds_l_m)) / self.noise.accel_slip_length_m)
+
+    def _slip_step(self, inc: Increments, f_start: float, f_now: float) -> np.ndarray:
+        """The change of the estimate the slip fraction makes over this step (fed back as the updates are):
+        the pose back by ``f dS`` along the step's midpoint heading with ``f_start`` the estimate the
+        prediction's error row was taken at (what C then learnt reaches the pose through its gain), and the
+        fraction after C carried, ``f' = phi f``."""
+        d = np.zeros(self.n)
+        back = f_start * inc.ds_m
+        d[0], d[1] = back * math.cos(inc.heading_mid_rad), back * math.sin(inc.heading_mid_rad)
+        assert self.slip_col is not None
+        d[self.slip_col] = (self._phi(inc) - 1.0) * f_now
+        return d
+
+    def _carry_slip(self, p: np.ndarray, inc: Increments) -> np.ndarray:
+        assert self.slip_col is not None
+        phi = self._phi(inc)
+        return carry_slip(p, self.slip_col, phi, self.noise.accel_slip_std ** 2 * (1.0 - phi * phi))
 
     def after_gap(self, p: np.ndarray) -> np.ndarray:
         """An encoder gap: the velocity at the next increment's start is not the one carried to the last

@@ -142,6 +142,12 @@ class NoiseConfig:
     #    nearly one unknown) made the innovations persistently large, and a gated channel would follow
     #    its own runaway velocity (3 cm across the track in 1 s on one of 20 emulated starts)
     accel_gate_bias_std_m_s2: float = 0.005
+    #    the floor's slip episodes (docs/update-c.md, "Slip as a state"): the fraction of the encoders'
+    #    translation the robot does not make, a Gauss-Markov process in wheel travel with this stationary
+    #    std and correlation length; 0 (today's floor, the default): no such state, the wheels' slip is the
+    #    white encoder_var_m2_per_m alone
+    accel_slip_std: float = 0.0
+    accel_slip_length_m: float = 0.25
 
     def __post_init__(self) -> None:
         for name in self.__dataclass_fields__:
