@@ -230,6 +230,22 @@ class NonSystematicErrors:
                    slip_episode_loss_mean=0.05, slip_episode_loss_sigma=0.025, slip_episode_diff_sigma=0.02)
 
 
+    def slip_fraction_figures(self) -> tuple[float, float]:
+        """The slip episodes' common loss as the filter's slip state models it (docs/update-c.md, "Slip as a
+        state"): a zero-mean Gauss-Markov process in wheel travel with the same second moment and the same
+        low-frequency spectrum. Its std is ``sqrt(p_on E[f^2])``, ``p_on`` the share of the travel inside an
+        episode (its length over length plus mean gap), ``E[f^2] = mean^2 + sigma^2``; its correlation length
+        is half an episode's length, the integral of the triangular autocorrelation of a loss held for one
+        episode (so that the variance of the summed loss over a distance D, ``2 std^2 L D``, is the episodes'
+        ``D / (length + gap) * length^2 E[f^2]``). (0, 0) without episodes."""
+        if self.slip_episode_rate_per_m <= 0.0:
+            return 0.0, 0.0
+        length = self.slip_episode_length_m
+        p_on = length / (length + 1.0 / self.slip_episode_rate_per_m)
+        return (math.sqrt(p_on * (self.slip_episode_loss_mean ** 2 + self.slip_episode_loss_sigma ** 2)),
+                0.5 * length)
+
+
 #: the floors ``simulate --floor`` offers: name -> its NonSystematicErrors ("default" is today's floor)
 FLOORS: dict[str, Callable[[], NonSystematicErrors]] = {"default": NonSystematicErrors.typical,
                                                           "slippery": NonSystematicErrors.slippery}

@@ -110,12 +110,28 @@ def accel_rig_options(cfg: BridgeConfig) -> dict[str, Any]:
     return {"accel": True, "accel_address": cfg.accel.address, "accel_lever_arm_m": tuple(cfg.accel.lever_arm_m)}
 
 
+def floor_filter_noise(floor: str) -> dict[str, float]:
+    """The ``[filter] noise`` figures of an emulated floor's slip episodes (``accel_slip_std``,
+    ``accel_slip_length_m``: the slip state of oga/ogca, docs/update-c.md), derived from the floor's own
+    parameters (``NonSystematicErrors.slip_fraction_figures``); empty for a floor without episodes."""
+    from emulators.world import FLOORS
+
+    std, length = FLOORS[floor]().slip_fraction_figures()
+    return {} if std <= 0.0 else {"accel_slip_std": std, "accel_slip_length_m": length}
+
+
 def simulation_config(spec: RunSpec) -> BridgeConfig:
     """The run's config: ``spec.config`` (else the default), with the emulated accelerometer enabled when a
-    mode has update C (oga, ogca) and the config leaves ``[accel]`` off (its other keys as given)."""
+    mode has update C (oga, ogca) and the config leaves ``[accel]`` off (its other keys as given), and on a
+    floor with slip episodes the filter told their figures (:func:`floor_filter_noise`, as one configures
+    ``[filter] noise`` for a floor) unless the config gives them."""
     cfg = spec.config or default_config()
-    if any(m in ACCEL_MODES for m in spec.modes) and not cfg.accel.enabled:
-        cfg = cfg.replace(accel=dataclasses.replace(cfg.accel, enabled=True, transport="emu:i2c"))
+    if any(m in ACCEL_MODES for m in spec.modes):
+        if not cfg.accel.enabled:
+            cfg = cfg.replace(accel=dataclasses.replace(cfg.accel, enabled=True, transport="emu:i2c"))
+        told = {k: v for k, v in floor_filter_noise(spec.floor).items() if k not in cfg.filter.noise}
+        if told:
+            cfg = cfg.replace(filter=dataclasses.replace(cfg.filter, noise={**cfg.filter.noise, **told}))
     return cfg
 
 
