@@ -98,3 +98,40 @@ def test_simulate_floor_slippery_reaches_the_world(capsys):
     direct = simulate_run(RunSpec(seed=1, modes=("odometry",), floor="slippery"))
     assert direct.counts["slip_episodes"] > 0 and direct.counts["bumps"] > 0
     assert summary["modes"]["odometry"]["final_error_m"]["median"] == direct.metrics["odometry"]["final_error_m"]
+
+
+def test_the_filters_slip_figures_carry_the_episodes_loss_over_a_lap():
+    """``slip_fraction_figures``: a Gauss-Markov fraction with that std and length gives the summed loss over
+    a distance D the variance 2 std^2 L D; measured on the world's own episode process (9 m windows, 400 of
+    them, at 1 m/s so that it is quick; no white slip or bumps)."""
+    ns = dataclasses.replace(NonSystematicErrors.slippery(), slip_var_m2_per_m=0.0, bump_rate_per_m=0.0)
+    std, length = ns.slip_fraction_figures()
+    assert std == pytest.approx(math.sqrt(0.25 / 5.25 * (0.05 ** 2 + 0.025 ** 2))) and length == 0.125
+    assert NonSystematicErrors.typical().slip_fraction_figures() == (0.0, 0.0)
+    w = World(WorldParams(seed=5, nonsystematic=ns))
+    w.set_wheel_speeds(1.0, 1.0)
+    losses, before, k = [], 0.0, 0
+    for _ in range(400):
+        for _ in range(180):
+            k += 1
+            w.step_to(0.05 * k)
+        common = 0.5 * ((w.ground_left_m - w.travel_left_m) + (w.ground_right_m - w.travel_right_m))
+        losses.append(common - before)
+        before = common
+    assert w.slip_episodes > 500
+    assert 0.75 < float(np.var(losses)) / (2 * std ** 2 * length * 9.0) < 1.33
+
+
+def test_simulate_tells_the_filter_the_floors_slip_for_the_accelerometer_modes():
+    from firmware_bridge.config import default_config
+    from firmware_bridge.runtime.simulate import floor_filter_noise, simulation_config
+
+    told = floor_filter_noise("slippery")
+    assert set(told) == {"accel_slip_std", "accel_slip_length_m"} and floor_filter_noise("default") == {}
+    assert simulation_config(RunSpec(modes=("ogc", "ogca"), floor="slippery")).filter.noise == told
+    assert simulation_config(RunSpec(modes=("ogc", "ogca"))).filter.noise == {}  # today's floor: no slip state
+    assert simulation_config(RunSpec(modes=("ogc",), floor="slippery")).filter.noise == {}  # no update C
+    cfg = default_config()
+    cfg = cfg.replace(filter=dataclasses.replace(cfg.filter, noise={"accel_slip_std": 0.0}))
+    mine = simulation_config(RunSpec(modes=("ogca",), floor="slippery", config=cfg)).filter.noise
+    assert mine == {"accel_slip_std": 0.0, "accel_slip_length_m": told["accel_slip_length_m"]}  # the config's wins
