@@ -13,6 +13,15 @@ The block ``accel`` (after the nine base states, ``blocks.py``), each error trut
                                    the coming interval (the last fused velocity, carried to t0)
     accel_bx_m_s2, accel_by_m_s2   b: each channel's bias (the 0 g offset and g sin(tilt): gravity
                                    through a constant mounting tilt is a constant per axis)
+    accel_slip                     f: only with the floor's slip configured (accel_slip_std > 0): the
+                                   fraction of the encoders' translation the robot did not make (a slip
+                                   episode's common loss), Gauss-Markov in wheel travel (carry_slip)
+
+The slip fraction enters the position rows of F (``dS cos a``, ``dS sin a``: the block's coupling) and
+both channels through ``E_x = dS (1 - f^) - r_y rho`` (``H_x[f] = dS``, ``H_y[f] = rho dS / 2``); the pose
+is moved back by ``f^ dS`` each step (the estimate as the step was predicted), and after C the fraction is
+carried over the step's wheel travel ``d``: ``f' = phi f``, ``phi = exp(-d / L)``, ``P[f,f] += sigma^2 (1 -
+phi^2)`` (docs/update-c.md, "Slip as a state").
 
 Kinematics: a rigid body on a level floor whose wheel-axis centre moves along the body's x
 axis at ``v`` (no lateral slip there; a bump's shove is what the lateral channel sees)::
