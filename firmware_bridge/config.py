@@ -292,6 +292,12 @@ def _build_section(cls: type, data: Any, section: str, source: str) -> Any:
         if key not in fields:
             raise ConfigError(f"unknown key; valid keys: {', '.join(fields)}", key=full, source=source)
         hint = hints[key]
+        if typing.get_origin(hint) is dict and isinstance(value, dict):  # a table of named values: name the one
+            item_hint = typing.get_args(hint)[1]
+            for name, item in value.items():
+                if not _type_ok(item, item_hint):
+                    raise ConfigError(f"must be a {_type_name(item_hint)}, got {item!r}", key=f"{full}.{name}",
+                                      source=source)
         if not _type_ok(value, hint):
             raise ConfigError(f"must be a {_type_name(hint)}, got {value!r}", key=full, source=source)
         if hint is float or (typing.get_origin(hint) in (types.UnionType, typing.Union) and isinstance(value, int)
@@ -360,15 +366,16 @@ def _cross_check(obj: Any, section: str, source: str) -> None:
     if isinstance(obj, EmulationConfig) and obj.laps != 1 and obj.route in ROUTES_WITHOUT_LAPS:
         raise ConfigError(f"route {obj.route!r} has no laps (leave laps at 1)", key="emulation.laps", source=source)
     if isinstance(obj, FilterSection) and obj.noise:
-        from firmware_bridge.estimation.noise import NoiseConfig
+        from firmware_bridge.estimation.noise import NoiseConfig, figure_problem
 
         valid = {f.name for f in dataclasses.fields(NoiseConfig)}
         for k in obj.noise:
             if k not in valid:
                 raise ConfigError(f"unknown noise figure; valid: {', '.join(sorted(valid))}",
                                   key=f"filter.noise.{k}", source=source)
-            if not obj.noise[k] >= 0:
-                raise ConfigError("must be >= 0", key=f"filter.noise.{k}", source=source)
+            problem = figure_problem(k, obj.noise[k])
+            if problem is not None:
+                raise ConfigError(problem, key=f"filter.noise.{k}", source=source)
 
 
 _SECTIONS: dict[str, type] = {f.name: f.default_factory for f in dataclasses.fields(BridgeConfig)  # type: ignore[misc]

@@ -39,6 +39,14 @@ def test_example_values_equal_the_schema_defaults():
     ("[compass]\nheading_offset_deg = 'north'\n", "compass.heading_offset_deg", "auto"),
     ("[robot]\nencoder_stream = 1\n", "robot.encoder_stream", "boolean"),
     ("robot = 3\n", "robot", "must be a table"),
+    # a noise figure: the one named, not its table
+    ("[filter.noise]\naccel_slip_std = 'high'\n", "filter.noise.accel_slip_std", "must be a number, got 'high'"),
+    ("[filter.noise]\naccel_slip_std = -0.01\n", "filter.noise.accel_slip_std", "must be >= 0"),
+    ("[filter.noise]\ngyro_arw_rad_per_rtsec = nan\n", "filter.noise.gyro_arw_rad_per_rtsec", "finite number"),
+    ("[filter.noise]\naccel_slip_length_m = inf\n", "filter.noise.accel_slip_length_m", "finite number"),
+    # a length of 0 divided every tick's update C (each tick failed, logged); a period of 0 failed each run
+    ("[filter.noise]\naccel_slip_length_m = 0\n", "filter.noise.accel_slip_length_m", "must be > 0"),
+    ("[filter.noise]\ncompass_update_period_s = 0.0\n", "filter.noise.compass_update_period_s", "must be > 0"),
 ])
 def test_bad_config_names_key_and_file(tmp_path, text, key, fragment):
     path = tmp_path / "bad.toml"
@@ -68,3 +76,9 @@ def test_integers_are_accepted_where_numbers_are_expected(tmp_path):
     cfg = load_config(path)
     assert cfg.scheduler.rate_hz == 50.0 and isinstance(cfg.scheduler.rate_hz, float)
     assert cfg.compass.heading_offset_deg == 12.0
+
+
+def test_a_noise_figure_that_is_a_mean_may_be_negative(tmp_path):
+    path = tmp_path / "mean.toml"
+    path.write_text("[filter.noise]\nprior_bias_g_mean_rad_s = -0.001\n")
+    assert load_config(path).filter.noise == {"prior_bias_g_mean_rad_s": -0.001}

@@ -151,10 +151,9 @@ class NoiseConfig:
 
     def __post_init__(self) -> None:
         for name in self.__dataclass_fields__:
-            value = getattr(self, name)
-            if not isinstance(value, int | float) or not math.isfinite(value) or (
-                    value < 0 and not name.endswith(("_mean", "_mean_m", "_mean_rad_s"))):
-                raise ValueError(f"NoiseConfig.{name} must be a finite number (>= 0 unless a mean), got {value!r}")
+            problem = figure_problem(name, getattr(self, name))
+            if problem is not None:
+                raise ValueError(f"NoiseConfig.{name} {problem}")
 
     @property
     def compass_var_rad2(self) -> float:
@@ -188,3 +187,19 @@ class NoiseConfig:
         mean = self.prior_parameter_mean()
         var = self.prior_parameter_var()
         return [[var[i] if i == j else mean[i] * mean[j] for j in range(5)] for i in range(5)]
+
+
+#: figures that divide or that a state block needs non-zero: a length of 0, a period of 0 are not "off"
+STRICTLY_POSITIVE_FIGURES = frozenset({"accel_slip_length_m", "compass_update_period_s"})
+
+
+def figure_problem(name: str, value: object) -> str | None:
+    """What is wrong with ``value`` as the noise figure ``name`` (None: nothing): finite; >= 0 unless a
+    mean; > 0 for :data:`STRICTLY_POSITIVE_FIGURES`. The config's ``[filter] noise`` is checked with it."""
+    if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
+        return f"must be a finite number, got {value!r}"
+    if name in STRICTLY_POSITIVE_FIGURES and not value > 0:
+        return f"must be > 0, got {value!r}"
+    if value < 0 and not name.endswith(("_mean", "_mean_m", "_mean_rad_s")):
+        return f"must be >= 0 (only a mean may be negative), got {value!r}"
+    return None
