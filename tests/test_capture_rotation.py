@@ -143,7 +143,9 @@ def test_full_queue_drops_and_counts_without_blocking(tmp_path):
     armed = threading.Event()
 
     def on_flush(stats):
-        if armed.is_set() and not entered.is_set():
+        # hold on the flush that wrote "first" (the file's header and interface block may be flushed alone
+        # before it, with "first" still queued): from then on the queue is empty
+        if armed.is_set() and stats["records"] >= 1 and not entered.is_set():
             entered.set()
             release.wait(timeout=10)  # hold the writer thread: the queue now fills up
 
@@ -152,7 +154,7 @@ def test_full_queue_drops_and_counts_without_blocking(tmp_path):
     try:
         ser = w.add_interface("ttyS0", lt.LINKTYPE_RTAC_SERIAL)
         armed.set()
-        assert w.write(ser, None, b"first")  # makes the next flush non-empty; it is consumed before the hold
+        assert w.write(ser, None, b"first")  # the hold starts once it is written
         assert entered.wait(timeout=10)
         accepted = [w.write(ser, None, bytes([i])) for i in range(10)]
         assert accepted == [True] * 4 + [False] * 6
