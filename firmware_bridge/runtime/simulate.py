@@ -178,6 +178,9 @@ def simulate_run(spec: RunSpec, *, on_record: Callable[[dict[str, Any]], None] |
     compass_track: list[tuple[float, float]] = []  # (t, heading) of every reading, for the plots
     if spec.keep_trajectories and station.compass_feed is not None:
         station.compass_feed.add_listener(lambda c: compass_track.append((c.t_s, c.heading_rad)))
+    # a tick that raises in a simulation is a fault of the run (of its config, or a bug), not of the world's
+    # timing as it can be live: the run stops at it and fails with its error (simulate names the seed)
+    station.scheduler.stop_on_error = True
     try:
         station.start_simulated(capture=capture)
         mission = route_mission(spec.route, laps=spec.laps, seed=spec.seed)  # seed: the random route
@@ -187,9 +190,14 @@ def simulate_run(spec: RunSpec, *, on_record: Callable[[dict[str, Any]], None] |
             clock.advance(0.1)
             if mission.update(clock.now(), station.robot.latest_status):
                 break
+            if station.scheduler.errors:
+                break
         clock.advance(1.0)  # let the robot settle and the last packets arrive
         station.stop()
         clock.advance(0.2)
+        if station.scheduler.errors:
+            exc = station.scheduler.last_exception
+            raise RuntimeError(f"tick failed: {type(exc).__name__}: {exc}") from exc
     finally:
         station.close()
         if capture is not None:
