@@ -1,6 +1,7 @@
 """Which Table 1 values the paper's experiment implies: a least-squares fit to its final positions.
 
     python3 benchmarks/paper_robot_fit.py [--seeds 3] [--workers 2] [--grid 3,3,4,4,2] [--refine] [--json]
+    python3 benchmarks/paper_robot_fit.py --gyro-scale 0.0078,0.016,9 [--seeds 3] [--json]
 
 The paper reports where its robot's odometry and its odometry + gyro (og) ended
 after one counter-clockwise lap of the 2.5 m x 2.0 m rectangle: estimate - truth
@@ -18,6 +19,12 @@ numbers: the noise is no part of the fit, and no seed is chosen). Stage 1 is a g
 over the box (``--grid``: points per parameter, ends included); stage 2
 (``--refine``) a bounded trust-region least squares (scipy) from the grid's best
 point. It prints the best points with their residuals and each coordinate.
+
+``--gyro-scale LO,HI,N``: the gyro scale error alone, on N points from LO to HI
+(above Table 1's top allowed: the paper gives Table 1 as the detail of its Figs. 11
+and 12, the *estimates*, and an estimate is no bound on the truth; odometry does not
+depend on the gyro), the four others at ``emulators.world.PAPER_ERRORS``: the same
+residual, of which only og's two coordinates move (docs/paper-experiment.md).
 """
 
 from __future__ import annotations
@@ -75,7 +82,12 @@ def main() -> None:
     ap.add_argument("--refine", action="store_true", help="least squares from the grid's best point")
     ap.add_argument("--top", type=int, default=8)
     ap.add_argument("--json", action="store_true")
+    ap.add_argument("--gyro-scale", default="", metavar="LO,HI,N",
+                    help="scan the gyro scale error alone (the others at PAPER_ERRORS), N points from LO to HI")
     args = ap.parse_args()
+    if args.gyro_scale:
+        gyro_scale_scan(args)
+        return
     counts = [int(c) for c in args.grid.split(",")]
     axes = [np.linspace(*BOUNDS[k], n) if n > 1 else np.array([np.mean(BOUNDS[k])]) for k, n in zip(KEYS, counts)]
     points = [tuple(float(v) for v in p) for p in itertools.product(*axes)]
@@ -112,6 +124,30 @@ def main() -> None:
         print(f"  eps_L {v['eps_left']:+.4f} eps_R {v['eps_right']:+.4f} b {v['wheelbase_error_m'] * 1e3:4.1f} mm "
               f"eps_G {v['gyro_scale_error']:+.4f} bias {v['gyro_bias_rad_s']:+.4f}: odometry {row['odometry_cm']} "
               f"|{row['odometry_norm_cm']}|, og {row['og_cm']} |{row['og_norm_cm']}|, residual {row['residual_cm']} cm")
+
+
+def gyro_scale_scan(args: argparse.Namespace) -> None:
+    """The residual along the gyro scale error alone, the other four at ``PAPER_ERRORS``."""
+    from emulators.world import PAPER_ERRORS
+
+    lo, hi, n = args.gyro_scale.split(",")
+    base = [PAPER_ERRORS[k] for k in KEYS]
+    i = KEYS.index("gyro_scale_error")
+    points = [tuple(base[:i] + [float(g)] + base[i + 1:]) for g in np.linspace(float(lo), float(hi), int(n))]
+    t0 = time.perf_counter()
+    xy = evaluate(points, args.seeds, args.workers)
+    rows = [_row(p, v) for p, v in zip(points, xy)]
+    best = min(rows, key=lambda r: r["residual_cm"])
+    if args.json:
+        print(json.dumps({"target_cm": TARGET_CM.tolist(), "seeds": args.seeds, "scan": rows, "best": best,
+                          "scan_s": round(time.perf_counter() - t0, 1)}, indent=2))
+        return
+    print(f"target (cm): odometry ({TARGET_CM[0]}, {TARGET_CM[1]}), og ({TARGET_CM[2]}, {TARGET_CM[3]}); "
+          f"gyro scale alone, {len(points)} points x {args.seeds} seeds in {time.perf_counter() - t0:.1f} s")
+    for row in rows:
+        print(f"  eps_G {row['values']['gyro_scale_error']:.4f}: odometry {row['odometry_cm']} "
+              f"|{row['odometry_norm_cm']}|, og {row['og_cm']} |{row['og_norm_cm']}|, residual {row['residual_cm']} cm"
+              + ("  <- best" if row is best else ""))
 
 
 if __name__ == "__main__":

@@ -56,6 +56,7 @@ __all__ = [
     "TABLE1_RANGES",
     "TABLE1_PAPER_KEYS",
     "PAPER_ERRORS",
+    "PAPER_OUTSIDE_TABLE1",
     "SystematicErrors",
     "NonSystematicErrors",
     "GyroErrorParams",
@@ -81,22 +82,29 @@ TABLE1_RANGES: dict[str, tuple[float, float]] = {
 #: the five of Table 1's parameters (in TABLE1_RANGES order) whose 2^5 = 32 corners ``SystematicErrors.corner`` takes
 TABLE1_PAPER_KEYS = ("eps_left", "eps_right", "wheelbase_error_m", "gyro_scale_error", "gyro_bias_rad_s")
 
-#: The paper's own robot: the values inside Table 1 that its experiment implies (docs/paper-experiment.md).
-#: A least-squares fit of all five to the four figures it reports, its final error (estimate - truth) of
-#: odometry (24.4, -36.1) cm and of og (8.7, -12.4) cm, in x and y: full-stack runs of the rectangle, the
-#: mean over seeds 1-3 at every point (common random numbers), a grid over Table 1's box (3 x 3 x 4 x 4 x 2)
-#: and a bounded least-squares refinement (benchmarks/paper_robot_fit.py). The optimum is a corner of the
-#: box: left scale at its low end, right scale, wheelbase error and gyro scale at their high ends, which
-#: puts odometry at (23.8, -35.8) cm and og at (4.7, -7.7) cm (residual 6.2 cm, all of it og's). The bias
-#: is not identifiable (the standstill null calibration removes it before the run: the fit moves by
-#: 0.04 cm over its range), so it is the middle of its range.
+#: The paper's own robot: the values its experiment implies (docs/paper-experiment.md). The three of the
+#: odometry side and the bias are inside Table 1: a least-squares fit of all five to the four figures it
+#: reports, its final error (estimate - truth) of odometry (24.4, -36.1) cm and of og (8.7, -12.4) cm, in
+#: x and y: full-stack runs of the rectangle, the mean over seeds 1-3 at every point (common random
+#: numbers), a grid over Table 1's box (3 x 3 x 4 x 4 x 2) and a bounded least-squares refinement
+#: (benchmarks/paper_robot_fit.py). The optimum is a corner of the box: left scale at its low end, right
+#: scale, wheelbase error and gyro scale at their high ends, which puts odometry at (23.8, -35.8) cm and og
+#: at (4.7, -7.7) cm (residual 6.2 cm, all of it og's). The bias is not identifiable (the standstill null
+#: calibration removes it before the run: the fit moves by 0.04 cm over its range), so it is the middle of
+#: its range. The gyro scale error is then fitted alone, above Table 1's top (``--gyro-scale``): the paper
+#: gives Table 1 as the detail of its Figs. 11 and 12, the filter's *estimates* over the run, and an
+#: estimate is no bound on the truth (ours after one lap: og 0.0019, ogc 0.0039 of a true 0.0078); no
+#: CRS03 source gives a scale tolerance; odometry does not depend on it. og's final position puts it at
+#: 0.0129 (residual 1.3 cm, og (7.6, -12.8) cm), taken as 0.013.
 PAPER_ERRORS: dict[str, float] = {
     "eps_left": TABLE1_RANGES["eps_left"][0],  # -0.0038
     "eps_right": TABLE1_RANGES["eps_right"][1],  # +0.0010
     "wheelbase_error_m": TABLE1_RANGES["wheelbase_error_m"][1],  # 9 mm
-    "gyro_scale_error": TABLE1_RANGES["gyro_scale_error"][1],  # +0.0078
+    "gyro_scale_error": 0.013,  # above Table 1's +0.0078: fitted to og's final position (see above)
     "gyro_bias_rad_s": 0.5 * sum(TABLE1_RANGES["gyro_bias_rad_s"]),  # 0.0017 rad/s
 }
+#: the one of PAPER_ERRORS outside Table 1's box (above its top), and why: see the comment above
+PAPER_OUTSIDE_TABLE1 = ("gyro_scale_error",)
 
 
 @dataclass(frozen=True, slots=True)

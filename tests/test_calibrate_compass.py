@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 from emulators.cmps03 import Cmps03Emulator
-from emulators.world import PAPER_ERRORS, TABLE1_PAPER_KEYS, TABLE1_RANGES, SystematicErrors
+from emulators.world import PAPER_ERRORS, PAPER_OUTSIDE_TABLE1, TABLE1_PAPER_KEYS, TABLE1_RANGES, SystematicErrors
 from firmware_bridge.runtime.simulate import RunResult, RunSpec, summarize
 from firmware_bridge.runtime.simulate_cli import corner_label
 
@@ -89,9 +89,10 @@ def test_the_32_corners_are_the_vertices_of_table_1s_box():
     with pytest.raises(ValueError):
         SystematicErrors.corner(32, rng)
     assert corner_label("table1-corner-6") == "corner 6 (high: eps_r, b_m; the others low)"
-    for key, v in PAPER_ERRORS.items():  # the paper's robot is inside Table 1
+    for key, v in PAPER_ERRORS.items():  # the paper's robot is inside Table 1, but for its gyro scale (above it)
         lo, hi = TABLE1_RANGES[key]
-        assert lo <= v <= hi
+        assert (v > hi) if key in PAPER_OUTSIDE_TABLE1 else (lo <= v <= hi), key
+    assert PAPER_OUTSIDE_TABLE1 == ("gyro_scale_error",)
 
 
 def test_summary_names_the_worst_run():
@@ -108,10 +109,8 @@ def test_summary_names_the_worst_run():
 @pytest.mark.slow
 def test_the_papers_robot_ends_where_the_papers_did_for_odometry(tmp_path):
     """The paper: odometry 43.6 cm off, estimate - truth (24.4, -36.1) cm; og 15.1 cm, (8.7, -12.4) cm.
-    Asserted as measured (seed 1; README): odometry within a factor 1.5 and in the paper's direction; og in
-    the paper's direction but short of it (10.1 cm on seed 1, 8.0 cm the median of seeds 1-10: the fit of
-    Table 1's values cannot take it further, docs/paper-experiment.md). Tighten the og check if a change
-    brings it to the paper's."""
+    Seed 1 (README): odometry and og each within a factor 1.5 of the paper's and in its direction (og: 15.5 cm
+    on seed 1, 14.3 cm the median of seeds 1-10, 11.1-17.0 cm; docs/paper-experiment.md)."""
     png = tmp_path / "paper.png"
     r = _cli("simulate", "--errors", "paper", "--plot", str(png), "--json", "--modes", "odometry,og")
     assert r.returncode == 0, r.stderr
@@ -120,7 +119,7 @@ def test_the_papers_robot_ends_where_the_papers_did_for_odometry(tmp_path):
     odo = summary["modes"]["odometry"]["final_error_m"]["median"]
     og = summary["modes"]["og"]["final_error_m"]["median"]
     assert 0.436 / 1.5 <= odo <= 0.436 * 1.5, odo
-    assert 0.06 < og < 0.151, og  # the paper's 15.1 cm is not reached (see the docstring)
+    assert 0.151 / 1.5 <= og <= 0.151 * 1.5, og
     table = summary["paper"]  # the paper's figures beside ours
     for mode, paper_xy in (("odometry", (24.4, -36.1)), ("og", (8.7, -12.4))):
         row = table[mode]
