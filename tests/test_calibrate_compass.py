@@ -16,7 +16,13 @@ import numpy as np
 import pytest
 
 from emulators.cmps03 import Cmps03Emulator
-from emulators.world import PAPER_ERRORS, PAPER_OUTSIDE_TABLE1, TABLE1_PAPER_KEYS, TABLE1_RANGES, SystematicErrors
+from emulators.world import (
+    PAPER_ERRORS,
+    PAPER_OUTSIDE_TABLE1,
+    TABLE1_PAPER_KEYS,
+    TABLE1_RANGES,
+    SystematicErrors,
+)
 from firmware_bridge.runtime.simulate import RunResult, RunSpec, summarize
 from firmware_bridge.runtime.simulate_cli import corner_label
 
