@@ -10,17 +10,17 @@ from firmware_bridge.runtime.clock import SimClock
 
 
 def pytest_collection_modifyitems(config, items):
-    """The campaign modules first, the longest first; the other tests after them, in their order.
+    """The longest modules first, longest first; the other tests after them, in their order.
 
     The suite runs on two workers, one test module at a time each (``-n 2 --dist loadfile``,
-    README). The campaigns are the longest modules (7-120 s of CPU each, the ``cpu_s`` of their
-    ``campaign`` mark, measured on the 2-core development machine): started last, they would leave
-    one worker running them alone while the other sits idle.
+    README). A module's ``module_time(s=...)`` mark is its time measured on the 2-core development
+    machine (the statistical campaigns: their CPU, on two processes). Started last, a long module
+    would leave one worker running it alone while the other sits idle.
     """
-    def cpu_s(item) -> float:
-        mark = item.get_closest_marker("campaign")
-        return mark.kwargs["cpu_s"] if mark is not None else 0.0
-    items.sort(key=cpu_s, reverse=True)
+    def seconds(item) -> float:
+        mark = item.get_closest_marker("module_time")
+        return mark.kwargs["s"] if mark is not None else 0.0
+    items.sort(key=seconds, reverse=True)
 
 
 @pytest.fixture(autouse=True)
