@@ -237,7 +237,6 @@ class NonSystematicErrors:
                    bump_position_sigma_m=0.01, slip_episode_rate_per_m=0.2, slip_episode_length_m=0.25,
                    slip_episode_loss_mean=0.05, slip_episode_loss_sigma=0.025, slip_episode_diff_sigma=0.02)
 
-
     def slip_fraction_figures(self) -> tuple[float, float]:
         """The slip episodes' common loss as the filter's slip state models it (docs/update-c.md, "Slip as a
         state"): a zero-mean Gauss-Markov process in wheel travel with the same second moment and the same

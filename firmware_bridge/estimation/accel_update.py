@@ -390,8 +390,8 @@ class UpdateC:
         prediction's error row was taken at (what C then learnt reaches the pose through its gain), and the
         fraction after C carried, ``f' = phi f``."""
         d = np.zeros(self.n)
-        back = f_start * inc.ds_m
-        d[0], d[1] = back * math.cos(inc.heading_mid_rad), back * math.sin(inc.heading_mid_rad)
+        along_x, along_y = _slip_coupling(inc)
+        d[0], d[1] = f_start * along_x, f_start * along_y
         assert self.slip_col is not None
         d[self.slip_col] = (self._phi(inc) - 1.0) * f_now
         return d
