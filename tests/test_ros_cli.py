@@ -90,3 +90,14 @@ def test_capture_export_needs_an_output(tmp_path):
     proc = _child(["capture", "export", "x.pcapng"], tmp_path)
     assert proc.returncode == 2
     assert "--csv" in _one_line(proc) and "--mcap" in proc.stderr
+
+
+def test_an_mcap_ros2_release_without_its_cdr_encoder_is_one_line_and_exit_2(tmp_path):
+    # the CDR encoder is a module of mcap-ros2-support outside its documented API (ros/sinks.py): a
+    # release that moves it must be refused with the series to install, not a traceback mid-run
+    pytest.importorskip("mcap_ros2")
+    proc = _child(["simulate", "--mcap", "out.mcap"], tmp_path, hide=("mcap_ros2._dynamic",))
+    assert proc.returncode == 2
+    line = _one_line(proc)
+    assert "mcap-ros2-support>=0.6,<0.7" in line and "Traceback" not in proc.stderr
+    assert not (tmp_path / "out.mcap").exists()

@@ -43,7 +43,13 @@ def _cdr_encoders() -> Callable[[str, str], Callable[[Any], bytes]]:
     # the encoder mcap-ros2-support's own Writer.write_message builds from the schema text; taken
     # directly so that one encoding serves the file and the WebSocket, and the file writer can
     # close chunks on a timer (mcap_ros2.writer.Writer does not expose the mcap writer's flush)
-    from mcap_ros2._dynamic import serialize_dynamic
+    # a module of the package that is not its documented API: pyproject.toml bounds the version to the
+    # series it was tested with, and a release that moved it is one clear line, not a traceback
+    try:
+        from mcap_ros2._dynamic import serialize_dynamic
+    except ImportError as exc:
+        raise UsageError(f"the installed mcap-ros2-support has no CDR encoder where this version expects it "
+                          f"({exc}); install mcap-ros2-support>=0.6,<0.7") from None
 
     def encoder(type_name: str, text: str) -> Callable[[Any], bytes]:
         return serialize_dynamic(type_name, text)[type_name]
