@@ -28,7 +28,7 @@ def good_file() -> bytes:
     for i in range(6):
         blocks.append(epb_block(0, T0 + i, lt.encode_i2c(lt.I2cMessage(1, 0x60, bool(i % 2), bytes([i, 2]))),
                                 flags=1 + i % 2))
-        blocks.append(epb_block(1, T0 + i, lt.encode_can(lt.CanFrame(0x120 + i, bytes([i]) * 4))))
+        blocks.append(epb_block(1, T0 + i, lt.encode_can(lt.SocketCanRecord(0x120 + i, bytes([i]) * 4))))
         blocks.append(epb_block(2, T0 + i, lt.encode_rtac(T0, 2, bytes.fromhex("FAFB03000000")), comment="c"))
         blocks.append(epb_block(3, T0 + i, lt.encode_event({"kind": "tick", "i": i})))
     return b"".join(blocks)

@@ -87,7 +87,7 @@ def test_interface_added_mid_file_is_in_later_files(tmp_path, sim_clock):
         w.write(ser, None, chunk(i))
     can = w.add_interface("can0", lt.LINKTYPE_CAN_SOCKETCAN)
     for i in range(80):
-        w.write(can, None, lt.encode_can(lt.CanFrame(0x120, bytes([i]))))
+        w.write(can, None, lt.encode_can(lt.SocketCanRecord(0x120, bytes([i]))))
     w.close()
     files = capture_files(path)
     last = PcapngReader(files[-1])

@@ -81,8 +81,8 @@ def test_i2c_nack_event_is_a_private_bit_and_named():
 
 
 @pytest.mark.parametrize(("frame", "wire"), [
-    (lt.CanFrame(0x123, h("11223344")), "00000123 04 00 0000 11223344 00000000"),
-    (lt.CanFrame(0x18FF50E5, h("0102030405060708"), is_extended=True), "98ff50e5 08 00 0000 0102030405060708"),
+    (lt.SocketCanRecord(0x123, h("11223344")), "00000123 04 00 0000 11223344 00000000"),
+    (lt.SocketCanRecord(0x18FF50E5, h("0102030405060708"), is_extended=True), "98ff50e5 08 00 0000 0102030405060708"),
 ])
 def test_can_records_match_the_doc(frame, wire):
     assert lt.encode_can(frame) == h(wire)
@@ -90,14 +90,14 @@ def test_can_records_match_the_doc(frame, wire):
 
 
 def test_can_fd_record_is_72_bytes_with_fdf_and_brs():
-    frame = lt.CanFrame(0x42, bytes(range(12)), is_fd=True, bitrate_switch=True)
+    frame = lt.SocketCanRecord(0x42, bytes(range(12)), is_fd=True, bitrate_switch=True)
     wire = lt.encode_can(frame)
     assert len(wire) == 72 and wire[4] == 12 and wire[5] == 0x04 | 0x01
     assert lt.decode_can(wire) == frame
 
 
 def test_can_rtr_keeps_requested_length():
-    frame = lt.CanFrame(0x7FF, b"", is_remote=True, dlc=3)
+    frame = lt.SocketCanRecord(0x7FF, b"", is_remote=True, dlc=3)
     wire = lt.encode_can(frame)
     assert wire[:5] == h("400007ff 03")
     assert lt.decode_can(wire) == frame
@@ -105,7 +105,7 @@ def test_can_rtr_keeps_requested_length():
 
 def test_can_rejects_ids_that_do_not_fit():
     with pytest.raises(ValueError):
-        lt.encode_can(lt.CanFrame(0x800, b""))
+        lt.encode_can(lt.SocketCanRecord(0x800, b""))
 
 
 def test_rtac_record_matches_the_doc():

@@ -88,7 +88,7 @@ def inspect_capture(path: str | os.PathLike[str], *, known_can_ids: set[int] | N
                 ev[name] += 1
         elif isinstance(p, lt.I2cMessage):
             info.setdefault("addresses", set()).add(p.address)
-        elif isinstance(p, lt.CanFrame):
+        elif isinstance(p, lt.SocketCanRecord):
             ident = f"0x{p.arbitration_id:x}"
             info.setdefault("can_ids", Counter())[ident] += 1
             if can_known is not None and p.arbitration_id not in can_known:

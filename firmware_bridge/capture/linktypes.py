@@ -153,7 +153,11 @@ CANFD_FDF = 0x04
 
 
 @dataclass(frozen=True)
-class CanFrame:
+class SocketCanRecord:
+    """One SocketCAN frame as a pcapng record carries it (link type 227): classic or FD, data, remote or
+    error frame. Not the codec's :class:`firmware_bridge.protocols.can_frames.CanFrame` (a classic data
+    frame of the gyro DBC): this is the link layer, whatever its payload."""
+
     arbitration_id: int
     data: bytes = b""
     is_extended: bool = False
@@ -166,7 +170,7 @@ class CanFrame:
     dlc: int | None = None
 
 
-def encode_can(frame: CanFrame) -> bytes:
+def encode_can(frame: SocketCanRecord) -> bytes:
     mask = CAN_EFF_MASK if frame.is_extended else CAN_SFF_MASK
     if not 0 <= frame.arbitration_id <= mask:
         raise ValueError(f"CAN id 0x{frame.arbitration_id:x} does not fit a "
@@ -189,7 +193,7 @@ def encode_can(frame: CanFrame) -> bytes:
     return struct.pack(CAN_HEADER, can_id, length, fd_flags, 0) + frame.data.ljust(max_len, b"\0")
 
 
-def decode_can(payload: bytes) -> CanFrame:
+def decode_can(payload: bytes) -> SocketCanRecord:
     if len(payload) < 8:
         raise DecodeError(f"CAN record of {len(payload)} bytes is shorter than its 8-byte header")
     can_id, length, fd_flags, _res = struct.unpack_from(CAN_HEADER, payload)
@@ -200,7 +204,7 @@ def decode_can(payload: bytes) -> CanFrame:
     if not is_remote and 8 + length > len(payload):
         raise DecodeError(f"CAN length {length} exceeds the record ({len(payload) - 8} data bytes)")
     extended = bool(can_id & CAN_EFF_FLAG)
-    return CanFrame(
+    return SocketCanRecord(
         arbitration_id=can_id & CAN_EFF_MASK,
         data=b"" if is_remote else bytes(payload[8:8 + length]),
         is_extended=extended,

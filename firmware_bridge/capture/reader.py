@@ -4,7 +4,7 @@ Each EPB becomes a :class:`CaptureRecord` whose ``payload`` is decoded per link
 type::
 
     209 I2C_LINUX       -> I2cMessage(bus, address, is_read, data) | I2cEvent(bus, flags)
-    227 CAN_SOCKETCAN   -> CanFrame(arbitration_id, data, is_extended, is_remote, ...)
+    227 CAN_SOCKETCAN   -> SocketCanRecord(arbitration_id, data, is_extended, is_remote, ...)
     250 RTAC_SERIAL     -> SerialChunk(event, data, lines)   (``data`` is the chunk)
     252 UPPER_PDU/json  -> dict (a bridge event);  other dissector names -> raw bytes
     anything else       -> raw bytes, with one warning per interface
@@ -31,7 +31,7 @@ from firmware_bridge.errors import DecodeError
 
 __all__ = ["CaptureReader", "CaptureRecord", "RawRecords", "capture_files", "decode_payload", "read_capture"]
 
-Payload = lt.I2cMessage | lt.I2cEvent | lt.CanFrame | lt.SerialChunk | dict[str, Any] | bytes
+Payload = lt.I2cMessage | lt.I2cEvent | lt.SocketCanRecord | lt.SerialChunk | dict[str, Any] | bytes
 
 
 @dataclass(frozen=True)
@@ -51,7 +51,7 @@ class CaptureRecord:
     def data(self) -> bytes:
         """The bytes on the wire: serial chunk, I2C message data, CAN data; raw otherwise."""
         p = self.payload
-        if isinstance(p, lt.SerialChunk | lt.I2cMessage | lt.CanFrame):
+        if isinstance(p, lt.SerialChunk | lt.I2cMessage | lt.SocketCanRecord):
             return p.data
         return p if isinstance(p, bytes) else b""
 

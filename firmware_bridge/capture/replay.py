@@ -135,9 +135,9 @@ class ReplayCanBus:
     channel_info = "replay:can0"
 
     def __init__(self) -> None:
-        self._frames: deque[tuple[int, lt.CanFrame]] = deque()
+        self._frames: deque[tuple[int, lt.SocketCanRecord]] = deque()
 
-    def feed(self, t_ns: int, frame: lt.CanFrame) -> None:
+    def feed(self, t_ns: int, frame: lt.SocketCanRecord) -> None:
         self._frames.append((t_ns, frame))
 
     def recv(self, timeout: float | None = None) -> Any:

@@ -229,8 +229,8 @@ class I2cTap:
         return getattr(self._bus, name)
 
 
-def _frame_of(msg: Any) -> lt.CanFrame:
-    return lt.CanFrame(
+def _frame_of(msg: Any) -> lt.SocketCanRecord:
+    return lt.SocketCanRecord(
         arbitration_id=msg.arbitration_id, data=bytes(msg.data or b""),
         is_extended=bool(msg.is_extended_id), is_remote=bool(msg.is_remote_frame),
         is_error=bool(msg.is_error_frame), is_fd=bool(msg.is_fd),

@@ -115,7 +115,7 @@ def to_message(frame: CanFrame) -> Any:
 
 
 def to_recorded_message(t_s: float, frame: Any) -> Any:
-    """The python-can ``Message`` a bus received, from a recorded frame (``capture.linktypes.CanFrame``:
+    """The python-can ``Message`` a bus received, from a recorded frame (``capture.linktypes.SocketCanRecord``:
     its flags, FD, RTR with its requested length), stamped ``t_s``."""
     import can
 
