@@ -5,8 +5,9 @@
 Two campaigns of N full-stack runs each (seeds S .. S+N-1, Table 1 errors drawn per seed; og, ogc,
 ogca and oga on the same sensor stream, the emulated ADXL345 at ``--lever-arm`` from the wheel-axis
 centre, the same figure in ``[accel] lever_arm_m``): the slippery floor (``simulate --floor
-slippery``; the filter told the floor's slip, ``accel_slip_std`` and ``accel_slip_length_m``, as simulate
-derives them from the floor) and today's. Per mode the median, mean and 90th percentile of the final position error,
+slippery``; the filter told the floor's slip episodes, the held slip model's ``accel_slip_rate_per_m``,
+``accel_slip_length_m``, ``accel_slip_loss_mean`` and ``accel_slip_loss_std``, as simulate takes them from
+the floor) and today's. Per mode the median, mean and 90th percentile of the final position error,
 the pose NEES halfway and at the end against the 95 % band of an N-run average, and for ogca the
 accelerometer block's biases against the rig's tilt. It prints the issue's claims with the figures
 they rest on (the slippery floor: ogca's final error at least 30 % below ogc's, its NEES in the band;

@@ -73,6 +73,9 @@ import numpy as np
 
 N = 9
 PARAMS = (3, 4, 5, 7, 8)  # deps_R, deps_L, db, deps_G, dbias_G
+# the held slip model's bank (docs/update-c.md, "Slip episodes as held steps"): its columns, candidates per episode
+# length, and the smallest probability of an episode at which a candidate's two hypotheses are merged
+HELD_COLUMNS, HELD_SPACING, HELD_MERGE_MIN = 18, 14, 1e-3
 
 
 def _wrap(a: float) -> float:
@@ -132,7 +135,16 @@ class ReferenceIKF:
             self.rejecting_s = [0.0, 0.0]
             # with the floor's slip configured: the slip fraction f after them (truth - estimate), the share
             # of the encoders' translation the robot did not make, Gauss-Markov in wheel travel
-            self.slip = noise.accel_slip_std > 0.0
+            self.held = noise.accel_slip_rate_per_m > 0.0
+            self.slip = noise.accel_slip_std > 0.0 and not self.held
+            if self.held:  # the held model's bank of candidate episodes (HELD_COLUMNS), all empty at the start
+                self.n = n = N + 4 + HELD_COLUMNS
+                p = np.pad(p, ((0, HELD_COLUMNS), (0, HELD_COLUMNS)))
+                self.c = np.zeros(4 + HELD_COLUMNS)
+                self.q_block = np.append(self.q_block, np.zeros(HELD_COLUMNS))
+                self.bank = [None] * HELD_COLUMNS  # per column: the odometer at the candidate's start
+                self.window = [False] * HELD_COLUMNS  # in its window: in the translation
+                self.odometer = 0.0
             if self.slip:
                 self.n = n = N + 5
                 p = np.pad(p, ((0, 1), (0, 1)))
@@ -266,6 +278,11 @@ class ReferenceIKF:
             if self.slip:  # the translation's error d_dS gains f dS: x' = x + d_dS cos a, y' likewise
                 st = self.step_c
                 F[0, N + 4], F[1, N + 4] = st.ds * math.cos(st.a), st.ds * math.sin(st.a)
+            if self.held:  # likewise each candidate in its window
+                st = self.step_c
+                for i in range(HELD_COLUMNS):
+                    if self.window[i]:
+                        F[0, N + 4 + i], F[1, N + 4 + i] = st.ds * math.cos(st.a), st.ds * math.sin(st.a)
         self.x = F @ self.x
         self.P = F @ self.P @ F.T + Q
         out = {"A": "off", "B": "off"}
@@ -327,6 +344,11 @@ class ReferenceIKF:
         f0 = self.c[4] if self.slip else 0.0
         if self.slip:  # the robot went (1 - f) of the encoders' translation: dS's error gains f dS
             d_ds[N + 4] = st.ds
+        if self.held:  # the same with the candidates in their window, f their sum
+            f0 = sum(self.c[4 + i] for i in range(HELD_COLUMNS) if self.window[i])
+            for i in range(HELD_COLUMNS):
+                if self.window[i]:
+                    d_ds[N + 4 + i] = st.ds
         e_x = st.ds * (1.0 - f0) - ry * rho
         e = (e_x, rx * rho)
         if acc is None or acc.saturated > 0:
@@ -336,8 +358,7 @@ class ReferenceIKF:
                 self.P[iu[k], iu[k]] = noise.accel_velocity_reset_std_m_s ** 2
                 self.c[iu[k] - N] = e[k] / dt
             self._slip_step(f0)
-            self.c = self.c + self.x[N:]
-            self.x = np.zeros(self.n)
+            self._feedback()  # the held model's decisions may move the pose too
             return dict.fromkeys(names, "skipped")
         d_ex, n_ex = d_ds - ry * d_rho, n_ds - ry * n_rho
         u, b = self.c[[0, 2]], self.c[[1, 3]]
@@ -360,7 +381,10 @@ class ReferenceIKF:
             S, y = self._innovation(h, R, e[k] - T[k], C)
             gated = self.P[ib[k], ib[k]] <= noise.accel_gate_bias_std_m_s2 ** 2
             K = None
-            if y * y / S <= cfg.gate_c_chi2 or not gated:
+            s_gate = S
+            if self.held and k == 0:  # the gate: beyond the noise and an episode starting in this interval
+                s_gate = S + st.ds ** 2 * (noise.accel_slip_loss_mean ** 2 + noise.accel_slip_loss_std ** 2)
+            if y * y / s_gate <= cfg.gate_c_chi2 or not gated:
                 K = (self.P @ h + C) / S
                 out[names[k]] = "applied"
                 self.rejecting_s[k] = 0.0
@@ -415,11 +439,14 @@ class ReferenceIKF:
         the share f0 dS the estimate had when the step was predicted (what C learnt of f since reached the
         position through P), then f carried over the step's wheel travel d: f' = phi f, phi = exp(-d/L),
         its error likewise plus a drive of variance sigma^2 (1 - phi^2) (stationary at sigma)."""
-        if not self.slip:
+        if not (self.slip or self.held):
             return
         st, noise = self.step_c, self.cfg.noise
         self.nav.x_m -= f0 * st.ds * math.cos(st.a)
         self.nav.y_m -= f0 * st.ds * math.sin(st.a)
+        if self.held:
+            self._held_step()
+            return
         phi = math.exp(-(abs(st.sr) + abs(st.sl)) / 2.0 / noise.accel_slip_length_m)
         j = N + 4
         f_now = self.c[4] + self.x[j]
@@ -428,6 +455,106 @@ class ReferenceIKF:
         Phi[j, j] = phi
         self.P = Phi @ self.P @ Phi.T
         self.P[j, j] += noise.accel_slip_std ** 2 * (1.0 - phi * phi)
+
+    def _set_f(self, j, f_new, var_new):
+        """Candidate column j's marginal replaced by N(f_new, var_new), the rest as it was given f_j (dense:
+        K = P e_j / P_jj; var_new 0: conditioned on f_j = f_new)."""
+        pjj = self.P[j, j]
+        if pjj <= 0.0:
+            self.x[j] = f_new - self.c[j - N]
+            return
+        K = self.P[:, j] / pjj
+        self.x = self.x + K * (f_new - (self.c[j - N] + self.x[j]))
+        self.P = self.P + np.outer(K, K) * (var_new - pjj)
+        if var_new == 0.0:
+            self.P[j, :] = 0.0
+            self.P[:, j] = 0.0
+
+    def _held_step(self):
+        """The held model's bank after C (docs/update-c.md, "Slip episodes as held steps"): windows close after
+        the episode length; the oldest candidate, one spacing past its window, is decided by the Bayes factor
+        of its loss given the others are 0 against the floor's onset rate; a new candidate every spacing."""
+        st, noise = self.step_c, self.cfg.noise
+        ell, m, v = noise.accel_slip_length_m, noise.accel_slip_loss_mean, noise.accel_slip_loss_std ** 2
+        spacing = ell / HELD_SPACING
+        prior = 1.0 - math.exp(-noise.accel_slip_rate_per_m * spacing)
+        s0 = prior * (m * m + v)  # a candidate's zero-mean prior: the switching process's second moment
+        cols = [N + 4 + i for i in range(HELD_COLUMNS)]
+        d = (abs(st.sr) + abs(st.sl)) / 2.0
+        self.odometer += d
+        odo = self.odometer
+        for i in range(HELD_COLUMNS):
+            if self.bank[i] is not None and self.window[i] and odo - self.bank[i] >= ell:
+                self.window[i] = False
+        while True:
+            alive = sorted((self.bank[i], i) for i in range(HELD_COLUMNS) if self.bank[i] is not None)
+            if not alive or self.window[alive[0][1]] or odo - alive[0][0] < ell + spacing:
+                break
+            js = [cols[i] for _, i in alive]
+            mu = np.array([self.c[j - N] + self.x[j] for j in js])
+            sig = self.P[np.ix_(js, js)]
+            odds, lik = [], []
+            for b in range(len(js)):
+                keep = [c for c in range(len(js)) if c != b]
+                # f_b given the others are 0 (dense Gaussian conditioning)
+                mc = mu[b] - sig[b, keep] @ np.linalg.solve(sig[np.ix_(keep, keep)], mu[keep]) if keep else mu[b]
+                vc = sig[b, b] - sig[b, keep] @ np.linalg.solve(sig[np.ix_(keep, keep)], sig[keep, b]) if keep \
+                    else sig[b, b]
+                info = 1.0 / vc - 1.0 / s0 if vc > 0.0 else 0.0
+                if info <= 1e-9 / s0:
+                    odds.append(prior / (1.0 - prior))
+                    lik.append(None)
+                    continue
+                vl = 1.0 / info
+                fl = vl * mc / vc  # the likelihood of f_b: the conditional posterior less the prior N(0, s0)
+                bf = math.sqrt(vl / (vl + v)) * math.exp(min(-0.5 * (fl - m) ** 2 / (vl + v) + 0.5 * fl * fl / vl,
+                                                             700.0 - math.log(prior / (1.0 - prior))))
+                odds.append(prior / (1.0 - prior) * bf)
+                lik.append((fl, vl))
+            a = alive[0][1]
+            ja = cols[a]
+            w1 = odds[0] / (1.0 + sum(odds)) if lik[0] is not None else 0.0
+            if w1 > HELD_MERGE_MIN:
+                x, P = self.x.copy(), self.P.copy()
+                self._set_f(ja, 0.0, 0.0)  # none
+                x0, P0 = self.x, self.P
+                self.x, self.P = x, P
+                inside = [i for _, i in alive[1:] if self.bank[i] < alive[0][0] + ell]
+                for i in inside:  # an episode here: none at the candidates inside its window
+                    self._set_f(cols[i], 0.0, 0.0)
+                info = 1.0 / self.P[ja, ja] - 1.0 / s0
+                vl = 1.0 / info
+                fl = vl * (self.c[ja - N] + self.x[ja]) / self.P[ja, ja]
+                pn = 1.0 / (info + 1.0 / v)
+                self._set_f(ja, pn * (fl / vl + m / v), pn)  # its loss under the floor's prior
+                x1, P1 = self.x, self.P
+                xm = (1.0 - w1) * x0 + w1 * x1
+                self.P = (1.0 - w1) * (P0 + np.outer(x0 - xm, x0 - xm)) + w1 * (P1 + np.outer(x1 - xm, x1 - xm))
+                self.x = xm
+                if w1 > 0.5:
+                    for i in inside:
+                        self.P[cols[i], :] = 0.0
+                        self.P[:, cols[i]] = 0.0
+                        self.x[cols[i]] = -self.c[cols[i] - N]
+                        self.bank[i] = None
+                        self.window[i] = False
+                self.P[ja, :] = 0.0
+                self.P[:, ja] = 0.0
+                self.x[ja] = -self.c[ja - N]
+            else:
+                self._set_f(ja, 0.0, 0.0)
+            self.bank[a] = None
+            self.window[a] = False
+        newest = max((o for o in self.bank if o is not None), default=-math.inf)
+        if d > 0.0 and odo - newest >= spacing:
+            free = [i for i in range(HELD_COLUMNS) if self.bank[i] is None]
+            if free:
+                j = cols[free[0]]
+                self.P[j, :] = 0.0
+                self.P[:, j] = 0.0
+                self.P[j, j] = s0
+                self.bank[free[0]] = odo
+                self.window[free[0]] = True
 
     def _ogc_compass_var(self, dt, o, age):
         """One reading's variance in ogc: the residual noise, the deviation it does not estimate, the timing.

@@ -127,11 +127,14 @@ def test_simulate_tells_the_filter_the_floors_slip_for_the_accelerometer_modes()
     from firmware_bridge.runtime.simulate import floor_filter_noise, simulation_config
 
     told = floor_filter_noise("slippery")
-    assert set(told) == {"accel_slip_std", "accel_slip_length_m"} and floor_filter_noise("default") == {}
+    ns = NonSystematicErrors.slippery()  # the held slip model: the floor's own figures, as they are
+    assert told == {"accel_slip_rate_per_m": ns.slip_episode_rate_per_m, "accel_slip_length_m": ns.slip_episode_length_m,
+                    "accel_slip_loss_mean": ns.slip_episode_loss_mean, "accel_slip_loss_std": ns.slip_episode_loss_sigma}
+    assert floor_filter_noise("default") == {}
     assert simulation_config(RunSpec(modes=("ogc", "ogca"), floor="slippery")).filter.noise == told
     assert simulation_config(RunSpec(modes=("ogc", "ogca"))).filter.noise == {}  # today's floor: no slip state
     assert simulation_config(RunSpec(modes=("ogc",), floor="slippery")).filter.noise == {}  # no update C
     cfg = default_config()
-    cfg = cfg.replace(filter=dataclasses.replace(cfg.filter, noise={"accel_slip_std": 0.0}))
+    cfg = cfg.replace(filter=dataclasses.replace(cfg.filter, noise={"accel_slip_rate_per_m": 0.0}))
     mine = simulation_config(RunSpec(modes=("ogca",), floor="slippery", config=cfg)).filter.noise
-    assert mine == {"accel_slip_std": 0.0, "accel_slip_length_m": told["accel_slip_length_m"]}  # the config's wins
+    assert mine == {**told, "accel_slip_rate_per_m": 0.0}  # the config's wins

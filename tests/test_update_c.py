@@ -22,10 +22,19 @@ from firmware_bridge.runtime.accel_feed import AccelIncrement
 
 B_NOM = 0.357
 DT = 0.1
+#: the held slip model with the slippery floor's figures (docs/update-c.md, "Slip episodes as held steps")
+HELD = NoiseConfig(accel_slip_rate_per_m=0.2, accel_slip_length_m=0.25, accel_slip_loss_mean=0.05,
+                   accel_slip_loss_std=0.025)
 
 
 def _normalised_cov_diff(p_a: np.ndarray, p_b: np.ndarray) -> float:
+    """The largest difference relative to the reference's sigmas (a state known exactly, as the held slip
+    model's empty candidates: its row and column must be exactly 0 in both)."""
     d = np.sqrt(np.diag(p_b))
+    zero = d == 0.0
+    if zero.any():
+        assert not p_a[zero, :].any() and not p_a[:, zero].any() and not p_b[zero, :].any()
+        d = np.where(zero, 1.0, d)
     return float((np.abs(p_a - p_b) / np.outer(d, d)).max())
 
 
@@ -65,11 +74,15 @@ def _with_accelerometer(seed: int, n: int, lever: tuple[float, float]):
 
 
 @pytest.mark.parametrize("mode, lever, slip", [("ogca", (0.0, 0.0), 0.0), ("ogca", (0.10, 0.05), 0.0),
-                                               ("oga", (0.10, -0.04), 0.0), ("ogca", (0.10, 0.05), 0.012)])
+                                               ("oga", (0.10, -0.04), 0.0), ("ogca", (0.10, 0.05), 0.012),
+                                               ("ogca", (0.10, 0.05), "held")])
 def test_update_c_equals_the_dense_reference(mode, lever, slip):
     """oga/ogca against the reference written from docs/update-c.md, every outcome of C exercised; with
-    ``slip`` the floor's slip fraction is a state (``accel_slip_std``)."""
-    noise = NoiseConfig(accel_slip_std=slip, accel_slip_length_m=0.125) if slip else NoiseConfig()
+    ``slip`` the floor's slip fraction is a state (``accel_slip_std``), or the held model's bank ("held")."""
+    if slip == "held":
+        noise = HELD
+    else:
+        noise = NoiseConfig(accel_slip_std=slip, accel_slip_length_m=0.125) if slip else NoiseConfig()
     cfg = FilterConfig(mode=mode, accel_lever_arm_m=lever, noise=noise)
     fast = IndirectKalmanFilter(cfg, pose=(0.5, -1.0, 3.0))
     ref = ReferenceIKF(cfg, pose=(0.5, -1.0, 3.0))
@@ -79,14 +92,18 @@ def test_update_c_equals_the_dense_reference(mode, lever, slip):
         outcome = ref.step(*inputs, acc=acc)
         assert dict(res.updates) == outcome
         seen.update(outcome.items())
-        assert fast.P.shape == ref.P.shape == ((14, 14) if slip else (13, 13))
-        assert _normalised_cov_diff(fast.P, ref.P) < 1e-12
+        assert fast.P.shape == ref.P.shape == ((31, 31) if slip == "held" else (14, 14) if slip else (13, 13))
+        # the held model's candidates have sigmas of 0.35 %, and conditioning on them divides by their
+        # variances: the two implementations' rounding then reaches 4e-12 of the sigmas (not growing)
+        assert _normalised_cov_diff(fast.P, ref.P) < (1e-11 if slip == "held" else 1e-12)
         for name in ("x_m", "y_m", "theta_rad", "theta_gyro_rad", "eps_r", "eps_l", "b_m", "eps_g",
                      "bias_g_rad_s"):
             assert getattr(fast.nav, name) == pytest.approx(getattr(ref.nav, name), abs=1e-12, rel=0)
         np.testing.assert_allclose(fast.extra, ref.c, rtol=0, atol=1e-12)
     for name in ("C", "C_lat"):
         assert {(name, o) for o in ("applied", "rejected", "skipped", "reset")} <= seen, seen
+    if slip == "held":  # both decisions of the bank exercised (the stream's slips are episodes)
+        assert fast._c.counts["slip_episodes"] >= 3 and fast._c.counts["slip_none"] >= 100
     # the biases were learnt: near the stream's (0.02, -0.03) m/s^2
     assert fast.extra[1] == pytest.approx(0.02, abs=0.01) and fast.extra[3] == pytest.approx(-0.03, abs=0.01)
 
@@ -347,3 +364,49 @@ def test_noise_figures_of_c_are_config_overrides():
         with pytest.raises(ConfigError) as info:
             parse_config(bad, "t.toml")
         assert info.value.key == key, info.value
+
+
+# -- the held slip model (the floor's episodes as held steps, docs/update-c.md) ---------------------------
+
+
+def _episode_run(noise: NoiseConfig, loss: float, seed: int, onset_s: float = 15.0, seconds: float = 30.0):
+    """oga on a straight line: 3 s at rest, then 0.2 m/s; from ``onset_s`` on, for 0.25 m of wheel travel, the
+    robot goes ``loss`` less far than the wheels say (the world's episode). The accelerometer: white at the
+    configured velocity random walk (10 samples per interval), and it sees the ground's velocity steps at
+    the episode's start and end. Returns the along-track error at the end (m) and the filter."""
+    f = IndirectKalmanFilter(FilterConfig(mode="oga", noise=noise))
+    rng = np.random.default_rng(seed)
+    sigma_a = noise.accel_vrw_m_s_per_rtsec / math.sqrt(0.01)
+    t = x = v_prev = 0.0
+    left = 0.25
+    for _ in range(round(seconds / DT)):
+        t0, t = t, t + DT
+        wheels = 0.0 if t0 < 3.0 else 0.2 * DT
+        ground = wheels
+        if wheels and t0 >= onset_s and left > 0.0:
+            take = min(wheels, left)
+            left -= take
+            ground -= loss * take
+        x += ground
+        a = rng.normal(0.0, sigma_a, 10)
+        ti = t0 + 0.005 + 0.01 * np.arange(10)
+        step = ground / DT - v_prev  # the ground's velocity step, at the interval's start
+        v_prev = ground / DT
+        dv, ds = float(np.sum(a) * 0.01) + step, float(np.sum((t - ti) * a) * 0.01) + step * DT
+        f.step(t, DT, wheels, wheels, 0.0, None, accel=_accel(t0, DT, (dv, 0.0), (ds, 0.0)))
+    return f.nav.x_m - x, f
+
+
+@pytest.mark.parametrize("seed", [1, 2, 3, 4])
+def test_the_held_slip_model_finds_an_episode_and_gives_back_its_loss(seed):
+    """A 7.5 % episode (18.75 mm lost over 0.25 m): found once, and the loss given back to within 8 mm. The
+    bound from the noise: the wheels hold the accelerometer's velocity to about 2.4 mm/s before the onset
+    (its random walk, 1.8 mm/s per interval, against the encoders' and the samples' 0.17 mm per interval),
+    so each of the episode's two steps (onset, end) resolves the loss fraction to about 2.4/200 = 1.2 %,
+    both to about 0.9 %: 2.2 mm over 0.25 m; 3 of those and the run's own 1.5 mm. A broken detector leaves
+    the loss (17-20 mm on these runs; the Gauss-Markov slip state, 21-39 mm)."""
+    err, f = _episode_run(HELD, 0.075, seed)
+    assert f._c.counts["slip_episodes"] == 1
+    assert abs(err) < 0.008
+    _, quiet = _episode_run(HELD, 0.0, seed)  # no episode: none found
+    assert quiet._c.counts["slip_episodes"] == 0

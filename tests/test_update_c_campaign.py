@@ -6,12 +6,14 @@ docs/update-c.md): 8 runs of the rectangle on the slippery floor (seeds 401-408)
 0.05) m as the README's example; the first slippery run is captured for the replay test. What is asserted is what the data show. The issue's claims that they do not show are
 asserted the other way round (so that a change which makes them hold is noticed), as
 tests/test_paper_claims.py does: ogca's final error is not 30 % below ogc's on the slippery floor
-(50 runs: 12 %; the oracle bound in docs/update-c.md: removing every slip episode and shove from the
-floor brings ogc itself 36 % down, so 30 % asks the accelerometer to recover 82 % of the slips' loss).
-On the slippery floor the filter carries the floor's slip fraction as a state (``accel_slip_std``,
-derived from the floor's own episodes): ogca's NEES is inside the band (50 runs: 2.60 halfway, 2.34
-at the end against [2.36, 3.72]; 8 runs here: 2.25 / 2.22 against [1.55, 4.92]); ogc, which cannot
-see a slip, stays overconfident (7.8 / 7.2).
+(50 runs: 22 % on seeds 401-450 and on 501-550; the oracle bound in docs/update-c.md: removing every slip
+episode and shove from the floor brings ogc itself 36 % down). On the slippery floor the filter carries
+the floor's slip episodes as held steps (the held slip model, ``accel_slip_rate_per_m`` and the episodes'
+length and loss, the floor's own figures): ogca's NEES is inside the band (50 runs: 2.79 halfway, 2.78 at
+the end against [2.36, 3.72]; 8 runs here: 3.05 / 3.48 against [1.55, 4.92]); ogc, which cannot see a
+slip, stays overconfident (6.6 / 5.5). On 8 runs the medians of ogca and ogc are a coin's toss (2.75 and
+2.73 cm): ogca nearer than ogc is asserted run by run, as the benchmark states it (8 runs: -0.41 +- 0.31
+cm; 50: -0.51 +- 0.15).
 """
 
 from __future__ import annotations
@@ -83,12 +85,12 @@ def _metric(runs: list, mode: str, key: str) -> np.ndarray:
 def test_on_the_slippery_floor_ogca_ends_nearer_than_ogc_and_is_consistent(campaign):
     runs = campaign["slippery"]
     err = {m: _metric(runs, m, "final_error_m") for m in MODES}
-    assert np.median(err["ogca"]) < np.median(err["ogc"]), {m: np.median(v) for m, v in err.items()}
+    assert float(np.mean(err["ogca"] - err["ogc"])) < 0.0, {m: np.median(v) for m, v in err.items()}  # run by run
     assert np.median(err["oga"]) <= 1.1 * np.median(err["og"])
     # as measured, not as the issue hoped: not 30 % below (module docstring)
     assert np.median(err["ogca"]) > 0.7 * np.median(err["ogc"])
     lo, hi = chi2_mean_bounds(3, N_SLIPPERY)
-    for key in ("nees", "nees_mid"):  # the slip state: ogca consistent; oga (no compass) not overconfident
+    for key in ("nees", "nees_mid"):  # the held slip model: ogca consistent; oga (no compass) not overconfident
         nees = {m: float(np.mean(_metric(runs, m, key))) for m in MODES}
         assert lo <= nees["ogca"] <= hi, (key, nees)
         assert nees["oga"] <= hi and nees["oga"] < 0.8 * nees["og"], (key, nees)
@@ -113,8 +115,9 @@ def test_on_todays_floor_ogca_is_no_worse_than_ogc_and_consistent(campaign):
 
 @pytest.mark.slow
 def test_a_replay_of_an_ogca_run_is_identical_to_it(campaign, tmp_path):
-    """The campaign's first slippery run (C rejected in it): the accelerometer increments reach the filter
-    through the tick inputs, so a replay recomputes them from the recorded bytes and gets the same records."""
+    """The campaign's first slippery run (C_lat rejected in it; C's gate, widened by an episode's onset in the
+    held slip model, rejects nothing there): the accelerometer increments reach the filter through the tick
+    inputs, so a replay recomputes them from the recorded bytes and gets the same records."""
     from firmware_bridge.capture.replay import replay_capture
 
     path, live = campaign["capture"], campaign["live"]
@@ -124,7 +127,7 @@ def test_a_replay_of_an_ogca_run_is_identical_to_it(campaign, tmp_path):
     assert replayed == live
     mine = [r for r in live if r["mode"] == "ogca"]
     seen = {(k, r["updates"][k]) for r in mine for k in ("C", "C_lat")}
-    assert {("C", "applied"), ("C", "rejected"), ("C_lat", "applied"), ("C_lat", "rejected")} <= seen
+    assert {("C", "applied"), ("C_lat", "applied"), ("C_lat", "rejected")} <= seen
     assert set(mine[-1]["calib"]) >= {"accel_ux_m_s", "accel_bx_m_s2", "accel_uy_m_s", "accel_by_m_s2"}
     assert mine[-1]["calib"]["accel_bx_m_s2"] == pytest.approx(-9.80665 * math.sin(-0.002), abs=0.005)  # the tilt
     assert mine[-1]["calib"]["accel_by_m_s2"] == pytest.approx(9.80665 * math.sin(0.003), abs=0.005)

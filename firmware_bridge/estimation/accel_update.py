@@ -23,6 +23,20 @@ is moved back by ``f^ dS`` each step (the estimate as the step was predicted), a
 carried over the step's wheel travel ``d``: ``f' = phi f``, ``phi = exp(-d / L)``, ``P[f,f] += sigma^2 (1 -
 phi^2)`` (docs/update-c.md, "Slip as a state").
 
+The held slip model instead (``accel_slip_rate_per_m`` > 0: a floor whose slip comes in episodes of known
+rate, length and loss; docs/update-c.md, "Slip episodes as held steps"): ``accel_slip`` and
+``accel_slip_2 .. _18`` are a bank of candidate episodes, one opened every ``L / 14`` of wheel travel
+(``L`` = ``accel_slip_length_m``, the episode's length), each the loss ``f_c`` of an episode starting there
+and held for ``L`` (its window: in F and in C's rows as ``f`` above, their sum the translation's loss), 0
+after; its prior ``N(0, pi (mean^2 + std^2))``, ``pi = 1 - exp(-rate L / 14)``. One spacing after its
+window the oldest candidate is decided (:meth:`UpdateC._held_after`): the Bayes factor of "an episode
+there, none at the other candidates" against "none" from its loss' likelihood given the others are 0 (the
+conditional posterior less its prior) and the floor's ``N(mean, std^2)``, with ``pi`` the prior
+probability; the two hypotheses (none: conditioned on ``f_c = 0``; an episode: the other candidates
+inside its window conditioned on 0, ``f_c`` reweighted to the floor's prior) merged by their
+probabilities, then ``f_c`` dropped (it is history). C's gate on x adds an onset's variance,
+``dS^2 (mean^2 + std^2)``, to S.
+
 Kinematics: a rigid body on a level floor whose wheel-axis centre moves along the body's x
 axis at ``v`` (no lateral slip there; a bump's shove is what the lateral channel sees)::
 
@@ -87,7 +101,7 @@ from .noise import NoiseConfig
 from .state import N_STATES
 from .unobserved import RejectionRun
 
-__all__ = ["BLOCK_NAME", "STATES", "SLIP_STATE", "UPDATE_NAMES", "accel_block", "RowC", "update_c_rows",
+__all__ = ["BLOCK_NAME", "STATES", "SLIP_STATE", "HELD_SLIP_STATES", "BankCoupling", "UPDATE_NAMES", "accel_block", "RowC", "update_c_rows",
            "gain_update", "carry_velocities", "carry_slip", "UpdateC"]
 
 BLOCK_NAME = "accel"
@@ -96,6 +110,15 @@ STATES = ("accel_ux_m_s", "accel_bx_m_s2", "accel_uy_m_s", "accel_by_m_s2")
 #: the fifth state when the floor's slip is configured (``accel_slip_std`` > 0): the fraction of the encoders'
 #: translation the wheel-axis centre did not make (a Gauss-Markov process in wheel travel)
 SLIP_STATE = "accel_slip"
+#: the held model (``accel_slip_rate_per_m`` > 0): candidate episodes, one started every
+#: ``accel_slip_length_m / HELD_SLIP_SPACING`` of wheel travel, each the loss of an episode from its start for
+#: ``accel_slip_length_m`` of travel, decided one spacing after that; the bank's columns (the first also the
+#: Gauss-Markov state's name)
+HELD_SLIP_SPACING = 14
+HELD_SLIP_STATES = (SLIP_STATE,) + tuple(f"accel_slip_{i}" for i in range(2, HELD_SLIP_SPACING + 5))
+#: a candidate's two hypotheses are merged when the episode's probability is above this (else: none, exactly)
+HELD_SLIP_MERGE_MIN = 1e-3
+
 #: the result's keys of the two channels: along the track, across it
 UPDATE_NAMES = ("C", "C_lat")
 _OFFSETS = ((0, 1), (2, 3))  # (u, b) of each channel within the block
@@ -109,6 +132,28 @@ def _slip_coupling(inc: Increments) -> tuple[float, float]:
     return inc.ds_m * math.cos(inc.heading_mid_rad), inc.ds_m * math.sin(inc.heading_mid_rad)
 
 
+class BankCoupling:
+    """F entries of the held model's candidates: ``dS (cos a, sin a)`` for each one whose window is open, 0 for
+    the others (``active``, kept by :class:`UpdateC`)."""
+
+    __slots__ = ("active",)
+
+    def __init__(self, n: int) -> None:
+        self.active = [False] * n
+
+    def __call__(self, inc: Increments) -> tuple[float, ...]:
+        cx, cy = _slip_coupling(inc)
+        out: list[float] = []
+        for on in self.active:
+            out += (cx, cy) if on else (0.0, 0.0)
+        return tuple(out)
+
+
+def slip_candidate_var(noise: NoiseConfig) -> float:
+    """The held model's candidate onset: the fraction's prior second moment about 0, ``mean^2 + std^2``."""
+    return noise.accel_slip_loss_mean ** 2 + noise.accel_slip_loss_std ** 2
+
+
 def accel_block(noise: NoiseConfig) -> StateBlock:
     """The ``accel`` block: the velocities (their noise added as they are carried, :func:`carry_velocities`:
     no random walk in the prediction) and the biases (random constants with a small random walk); with
@@ -116,6 +161,14 @@ def accel_block(noise: NoiseConfig) -> StateBlock:
     enters the position rows of F)."""
     v0, b0 = noise.accel_prior_velocity_std_m_s ** 2, noise.accel_prior_bias_std_m_s2 ** 2
     rw = noise.accel_bias_rw_std_m_s2_per_rtsec ** 2
+    if noise.accel_slip_rate_per_m > 0.0:  # the held model: a bank of candidate onsets
+        n = len(HELD_SLIP_STATES)
+        return StateBlock(BLOCK_NAME, STATES + HELD_SLIP_STATES, (0.0,) * (4 + n),
+                          (v0, b0, v0, b0) + (slip_candidate_var(noise),) * n, (0.0, rw, 0.0, rw) + (0.0,) * n,
+                          coupling=Coupling(tuple((r, 4 + i) for i in range(n) for r in (0, 1)), BankCoupling(n)),
+                          description="the accelerometer's mounting point: velocity at the interval's start "
+                                      "(m/s) and bias (m/s^2), x forward and y left; the slip episodes' "
+                                      "candidate onsets (held losses)")
     if noise.accel_slip_std > 0.0:
         return StateBlock(BLOCK_NAME, STATES + (SLIP_STATE,), (0.0,) * 5, (v0, b0, v0, b0, noise.accel_slip_std ** 2),
                           (0.0, rw, 0.0, rw, 0.0), coupling=Coupling(((0, 4), (1, 4)), _slip_coupling),
@@ -247,7 +300,8 @@ class UpdateC:
     """Update C of one filter: both channels, their gates, the rejections they owe (``step_accounted``)."""
 
     __slots__ = ("gate_chi2", "lever_arm_m", "noise", "n", "cols", "rejected", "runs", "counts", "_last_direction",
-                 "reset_after_s", "rejecting_s", "_gate_bias_var", "slip_col")
+                 "reset_after_s", "rejecting_s", "_gate_bias_var", "slip_col", "slip_cols", "slip_slots",
+                 "_slip_started", "slip_bank", "slip_odometer_m")
 
     def __init__(self, layout: StateLayout, noise: NoiseConfig, gate_chi2: float,
                  lever_arm_m: tuple[float, float], reset_after_s: float = 1.0) -> None:
@@ -255,6 +309,8 @@ class UpdateC:
         self.n = layout.n_states
         #: the slip fraction's column (None: not a state, accel_slip_std = 0)
         self.slip_col = start + 4 if SLIP_STATE in layout.block(BLOCK_NAME).states else None
+        #: all slip columns (the held model's bank; the Gauss-Markov state alone)
+        self.slip_cols = tuple(range(start + 4, start + len(layout.block(BLOCK_NAME).states)))
         self.cols = tuple((start + iu, start + ib) for iu, ib in _OFFSETS)
         self.gate_chi2 = gate_chi2
         self.lever_arm_m = (float(lever_arm_m[0]), float(lever_arm_m[1]))
@@ -270,14 +326,28 @@ class UpdateC:
         self.reset_after_s = reset_after_s
         self.rejecting_s = [0.0, 0.0]  # how long each channel has been rejected without a break
         self._gate_bias_var = noise.accel_gate_bias_std_m_s2 ** 2
+        #: the held slip model (accel_slip_rate_per_m > 0, docs/update-c.md, "Slip episodes as held steps"): the
+        #: block's coupling that opens and closes the candidates' windows, and per bank column None (no
+        #: candidate) or [the odometer at its start]
+        self.slip_bank: BankCoupling | None = None
+        if self.slip_col is not None and noise.accel_slip_rate_per_m > 0.0:
+            coupling = layout.block(BLOCK_NAME).coupling
+            assert coupling is not None and isinstance(coupling.values, BankCoupling)
+            self.slip_bank = coupling.values
+        self.slip_slots: list[list[float] | None] = [None] * len(self.slip_cols)
+        self._slip_started = False
+        self.slip_odometer_m = 0.0  # the wheel travel so far
+        if self.slip_bank is not None:  # the candidates decided: an episode, none; a candidate not opened
+            for what in ("episodes", "none", "bank_full"):
+                self.counts[f"slip_{what}"] = 0
 
-    def _restart(self, p: np.ndarray, extra: np.ndarray, inc: Increments) -> tuple[np.ndarray, np.ndarray]:
+    def _restart(self, p: np.ndarray, extra: np.ndarray, inc: Increments, f_hat: float
+                 ) -> tuple[np.ndarray, np.ndarray]:
         """The velocities from the encoders, ``u^ = E / dt``: rows and columns cleared, the reset variance."""
         rho = inc.dtheta_odo_rad if inc.kind == KIND_ODOMETRY_NO_GYRO else inc.dpsi_rad
         rx, ry = self.lever_arm_m
         out = p.copy()
         dx = np.zeros(self.n)
-        f_hat = 0.0 if self.slip_col is None else float(extra[self.slip_col - N_STATES])
         for (iu, _), e in zip(self.cols, (inc.ds_m * (1.0 - f_hat) - ry * rho, rx * rho)):
             out[iu, :] = 0.0
             out[:, iu] = 0.0
@@ -293,14 +363,18 @@ class UpdateC:
         self.rejected = [None, None]
         usable = (acc is not None and acc.saturated == 0
                   and math.isfinite(acc.ds_x_m + acc.ds_y_m + acc.dv_x_m_s + acc.dv_y_m_s))
-        f_hat = 0.0 if self.slip_col is None else float(extra[self.slip_col - N_STATES])
+        active = self._active_slip_cols()
+        f_hat = float(sum(extra[j - N_STATES] for j in active))
         if not usable:
             for name in UPDATE_NAMES:
                 self.counts[f"{name}_skipped"] += 1
-            out, dx = self._restart(p, extra, inc)
+            out, dx = self._restart(p, extra, inc, f_hat)
             if self.slip_col is not None:
                 dx += self._slip_step(inc, f_hat, f_hat)
-                out = self._carry_slip(out, inc)
+                if self.slip_bank is not None:
+                    out, dx = self._held_after(out, dx, inc, extra)
+                else:
+                    out = self._carry_slip(out, inc)
             return dict.fromkeys(UPDATE_NAMES, "skipped"), dict.fromkeys(UPDATE_NAMES), out, dx
         u_hat = tuple(float(extra[iu - N_STATES]) for iu, _ in self.cols)
         b_hat = tuple(float(extra[ib - N_STATES]) for _, ib in self.cols)
@@ -320,8 +394,8 @@ class UpdateC:
             for col, v in row.h_base:
                 h[col] = v
             h[iu], h[ib] = row.h_block
-            if self.slip_col is not None:
-                h[self.slip_col] = row.h_slip
+            for j in active:
+                h[j] = row.h_slip
             c = np.zeros(self.n)  # cov(state, noise of z): the step's wheel/gyro noise as after the prediction,
             g = row.noise_row     # less what the other channel's update already did with it
             for (r_, src), value in zip(pattern, g_entries):
@@ -334,6 +408,10 @@ class UpdateC:
             y = row.innovation_m - float(h.dot(dx))  # sequential: after what the other channel changed
             nis = y * y / s
             nis_out[name] = nis
+            if self.slip_bank is not None and ch == 0:
+                # the held model's gate: beyond what the noise and an episode starting here explain
+                nis = y * y / (s + (row.h_slip * self.noise.accel_slip_loss_mean) ** 2
+                               + (row.h_slip * self.noise.accel_slip_loss_std) ** 2)
             k: np.ndarray | None
             if nis <= self.gate_chi2 or p[ib, ib] > self._gate_bias_var:  # gated once the bias is known
                 p, dx_ch = scalar_update(p, u, s, y)
@@ -378,10 +456,22 @@ class UpdateC:
             dx[iu] += row.du_m_s
         if self.slip_col is not None:
             dx += self._slip_step(inc, f_hat, f_hat + float(dx[self.slip_col]))
-            p = self._carry_slip(p, inc)
+            if self.slip_bank is not None:
+                p, dx = self._held_after(p, dx, inc, extra)
+            else:
+                p = self._carry_slip(p, inc)
         return outcomes, nis_out, p, dx
 
+    def _active_slip_cols(self) -> tuple[int, ...]:
+        """The slip columns in this step's translation: the Gauss-Markov state, or the held model's open
+        candidates."""
+        if self.slip_bank is None:
+            return self.slip_cols
+        return tuple(j for j, on in zip(self.slip_cols, self.slip_bank.active) if on)
+
     def _phi(self, inc: Increments) -> float:
+        if self.slip_bank is not None:
+            return 1.0
         return math.exp(-0.5 * (abs(inc.ds_r_m) + abs(inc.ds_l_m)) / self.noise.accel_slip_length_m)
 
     def _slip_step(self, inc: Increments, f_start: float, f_now: float) -> np.ndarray:
@@ -395,6 +485,158 @@ class UpdateC:
         assert self.slip_col is not None
         d[self.slip_col] = (self._phi(inc) - 1.0) * f_now
         return d
+
+    # -- the held slip model (docs/update-c.md, "Slip episodes as held steps") ----------------------------
+    def _held_after(self, p: np.ndarray, dx: np.ndarray, inc: Increments, extra: np.ndarray
+                    ) -> tuple[np.ndarray, np.ndarray]:
+        """After C: the held model's bank (``extra`` the block's estimates before this step, ``dx`` the step's
+        change so far). A candidate is an episode starting where it was opened, its loss held for
+        ``accel_slip_length_m`` of wheel travel (its window: coupled and in C's rows), then 0; the candidates
+        are independent, each with a zero-mean prior. One spacing after its window, the oldest is decided:
+        the hypothesis "an episode there, none at the other open candidates" against "none" by the Bayes factor
+        of its loss given the others are 0 (its likelihood: the conditional posterior less its prior; the
+        hypothesis' prior the floor's N(mean, std^2)), each candidate's prior probability the floor's onset
+        rate over one spacing. More likely than not: an episode (the candidates that started inside its window
+        conditioned on 0, its loss reweighted to the floor's prior, then dropped: it is history); else
+        conditioned on 0 and dropped. A new candidate opens every spacing of travel."""
+        assert self.slip_bank is not None
+        noise = self.noise
+        active = self.slip_bank.active
+        d_step = 0.5 * (abs(inc.ds_r_m) + abs(inc.ds_l_m))
+        f_orig = {j: float(extra[j - N_STATES]) for j in self.slip_cols}
+        ell = noise.accel_slip_length_m
+        spacing = ell / HELD_SLIP_SPACING
+        m, v = noise.accel_slip_loss_mean, noise.accel_slip_loss_std ** 2
+        prior = 1.0 - math.exp(-noise.accel_slip_rate_per_m * spacing)
+        s0 = prior * (m * m + v)
+        slots = self.slip_slots
+        if not self._slip_started:  # the block's prior: every column empty
+            self._slip_started = True
+            p = p.copy()
+            p[self.slip_cols, :] = 0.0
+            p[:, self.slip_cols] = 0.0
+            dx = dx.copy()
+            for j in self.slip_cols:
+                dx[j] = -f_orig[j]
+        self.slip_odometer_m += d_step
+        odo = self.slip_odometer_m
+
+        def mean(j: int) -> float:
+            return f_orig[j] + float(dx[j])
+
+        def drop(p: np.ndarray, dx: np.ndarray, i: int) -> tuple[np.ndarray, np.ndarray]:
+            j = self.slip_cols[i]
+            p, dx = self._reweight(p, dx, j, mean(j), 0.0, 0.0)
+            slots[i] = None
+            active[i] = False
+            return p, dx
+
+        for i, slot in enumerate(slots):
+            if slot is not None and active[i] and odo - slot[0] >= ell:
+                active[i] = False
+        while True:
+            alive = sorted((slot[0], i) for i, slot in enumerate(slots) if slot is not None)
+            if not alive or active[alive[0][1]] or odo - alive[0][0] < ell + spacing:
+                break
+            a = alive[0][1]
+            idx = [i for _, i in alive]
+            cols = [self.slip_cols[i] for i in idx]
+            mu = np.array([mean(j) for j in cols])
+            sig = p[np.ix_(cols, cols)]
+            odds = []
+            fits = []
+            for b in range(len(idx)):
+                rest = [c for c in range(len(idx)) if c != b]
+                if rest:
+                    g = np.linalg.solve(sig[np.ix_(rest, rest)], sig[rest, b])
+                    mc, vc = mu[b] - float(g.dot(mu[rest])), sig[b, b] - float(g.dot(sig[rest, b]))
+                else:
+                    mc, vc = float(mu[b]), float(sig[b, b])
+                info = 1.0 / vc - 1.0 / s0 if vc > 0.0 else 0.0
+                if info <= 1e-9 / s0:  # nothing seen of it: the prior odds
+                    odds.append(prior / (1.0 - prior))
+                    fits.append(None)
+                    continue
+                v_l = 1.0 / info
+                f_l = v_l * mc / vc
+                log_bf = (-0.5 * (f_l - m) ** 2 / (v_l + v) - 0.5 * math.log(v_l + v)
+                          + 0.5 * f_l * f_l / v_l + 0.5 * math.log(v_l))
+                odds.append(math.exp(min(math.log(prior / (1.0 - prior)) + log_bf, 700.0)))
+                fits.append((f_l, v_l))
+            w1 = odds[0] / (1.0 + sum(odds)) if fits[0] is not None else 0.0
+            if w1 > HELD_SLIP_MERGE_MIN:
+                # the two hypotheses for this candidate, merged by their probabilities (moment matching)
+                p0, dx0 = self._reweight(p, dx, self.slip_cols[a], mean(self.slip_cols[a]), 0.0, 0.0)
+                start = slots[a][0]
+                p1, dx1 = p, dx
+                overlapping = [i for _, i in alive[1:] if slots[i][0] < start + ell]
+                for i in overlapping:
+                    j = self.slip_cols[i]
+                    p1, dx1 = self._reweight(p1, dx1, j, f_orig[j] + float(dx1[j]), 0.0, 0.0)
+                j = self.slip_cols[a]
+                pff = float(p1[j, j])
+                info = 1.0 / pff - 1.0 / s0
+                v_l = 1.0 / info
+                f_l = v_l * (f_orig[j] + float(dx1[j])) / pff
+                pn = 1.0 / (info + 1.0 / v)
+                p1, dx1 = self._reweight(p1, dx1, j, f_orig[j] + float(dx1[j]), pn * (f_l / v_l + m / v), pn)
+                dxm = (1.0 - w1) * dx0 + w1 * dx1
+                e0, e1 = dx0 - dxm, dx1 - dxm
+                p = (1.0 - w1) * (p0 + np.outer(e0, e0)) + w1 * (p1 + np.outer(e1, e1))
+                p = 0.5 * (p + p.T)
+                dx = dxm
+                if w1 > 0.5:
+                    for i in overlapping:
+                        jj = self.slip_cols[i]
+                        p[jj, :] = 0.0
+                        p[:, jj] = 0.0
+                        dx[jj] = -f_orig[jj]
+                        slots[i] = None
+                        active[i] = False
+                    self.counts["slip_episodes"] += 1
+                else:
+                    self.counts["slip_none"] += 1
+                p[j, :] = 0.0
+                p[:, j] = 0.0
+                dx[j] = -f_orig[j]
+                slots[a] = None
+                active[a] = False
+            else:
+                p, dx = drop(p, dx, a)
+                self.counts["slip_none"] += 1
+        newest = max((slot[0] for slot in slots if slot is not None), default=-math.inf)
+        if d_step > 0.0 and odo - newest >= spacing:
+            free = [i for i, slot in enumerate(slots) if slot is None]
+            if free:
+                i = free[0]
+                j = self.slip_cols[i]
+                p = p.copy()
+                p[j, :] = 0.0
+                p[:, j] = 0.0
+                p[j, j] = s0
+                slots[i] = [odo, 0.0, 0.0]
+                active[i] = True
+            else:
+                self.counts["slip_bank_full"] += 1
+        return p, dx
+
+    def _reweight(self, p: np.ndarray, dx: np.ndarray, j: int, f_now: float, f_new: float, var_new: float
+                  ) -> tuple[np.ndarray, np.ndarray]:
+        """The joint Gaussian with the fraction's marginal replaced by N(f_new, var_new), the other states
+        as they were given f: ``K = P[:, f] / P[f, f]``, ``dx += K (f_new - f)``, ``P += K K^T (var_new -
+        P[f, f])`` (``var_new = 0``: conditioned on f = f_new)."""
+        pff = float(p[j, j])
+        if pff <= 0.0:  # nothing to condition: the column is already known
+            dx = dx.copy()
+            dx[j] += f_new - f_now
+            return p, dx
+        k = p[:, j] / pff
+        dx = dx + k * (f_new - f_now)
+        p = p + np.outer(k, k) * (var_new - pff)
+        if var_new == 0.0:  # exactly, not to rounding
+            p[j, :] = 0.0
+            p[:, j] = 0.0
+        return p, dx
 
     def _carry_slip(self, p: np.ndarray, inc: Increments) -> np.ndarray:
         assert self.slip_col is not None

@@ -148,12 +148,22 @@ class NoiseConfig:
     #    white encoder_var_m2_per_m alone
     accel_slip_std: float = 0.0
     accel_slip_length_m: float = 0.25
+    #    the held (switching) slip model instead (docs/update-c.md, "Slip episodes as held steps"): episodes
+    #    start at this rate per metre of wheel travel between episodes (0: not this model), each a loss held
+    #    for accel_slip_length_m of travel (then its length, not a correlation length), drawn from
+    #    N(loss_mean, loss_std^2); the emulated slippery floor's: 0.2, 0.25 m, 0.05, 0.025 (simulate tells them)
+    accel_slip_rate_per_m: float = 0.0
+    accel_slip_loss_mean: float = 0.0
+    accel_slip_loss_std: float = 0.0
 
     def __post_init__(self) -> None:
         for name in self.__dataclass_fields__:
             problem = figure_problem(name, getattr(self, name))
             if problem is not None:
                 raise ValueError(f"NoiseConfig.{name} {problem}")
+        if self.accel_slip_rate_per_m > 0.0 and not self.accel_slip_loss_std > 0.0:
+            raise ValueError("NoiseConfig.accel_slip_loss_std must be > 0 with accel_slip_rate_per_m > 0 (the held "
+                             "slip model's episodes need a spread of their loss)")
 
     @property
     def compass_var_rad2(self) -> float:

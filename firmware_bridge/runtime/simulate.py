@@ -111,13 +111,18 @@ def accel_rig_options(cfg: BridgeConfig) -> dict[str, Any]:
 
 
 def floor_filter_noise(floor: str) -> dict[str, float]:
-    """The ``[filter] noise`` figures of an emulated floor's slip episodes (``accel_slip_std``,
-    ``accel_slip_length_m``: the slip state of oga/ogca, docs/update-c.md), derived from the floor's own
-    parameters (``NonSystematicErrors.slip_fraction_figures``); empty for a floor without episodes."""
+    """The ``[filter] noise`` figures of an emulated floor's slip episodes (the held slip model of oga/ogca,
+    docs/update-c.md: ``accel_slip_rate_per_m``, ``accel_slip_length_m``, ``accel_slip_loss_mean``,
+    ``accel_slip_loss_std``), the floor's own parameters (``NonSystematicErrors``: onset rate per metre
+    between episodes, length in wheel travel, the common loss' mean and sigma); empty for a floor without
+    episodes."""
     from emulators.world import FLOORS
 
-    std, length = FLOORS[floor]().slip_fraction_figures()
-    return {} if std <= 0.0 else {"accel_slip_std": std, "accel_slip_length_m": length}
+    ns = FLOORS[floor]()
+    if ns.slip_episode_rate_per_m <= 0.0:
+        return {}
+    return {"accel_slip_rate_per_m": ns.slip_episode_rate_per_m, "accel_slip_length_m": ns.slip_episode_length_m,
+            "accel_slip_loss_mean": ns.slip_episode_loss_mean, "accel_slip_loss_std": ns.slip_episode_loss_sigma}
 
 
 def simulation_config(spec: RunSpec) -> BridgeConfig:
