@@ -376,6 +376,10 @@ def _cross_check(obj: Any, section: str, source: str) -> None:
             problem = figure_problem(k, obj.noise[k])
             if problem is not None:
                 raise ConfigError(problem, key=f"filter.noise.{k}", source=source)
+        try:  # the figures together (one model of the floor's slip, its spread given)
+            NoiseConfig(**obj.noise)
+        except ValueError as exc:
+            raise ConfigError(str(exc).removeprefix("NoiseConfig."), key="filter.noise", source=source) from None
 
 
 _SECTIONS: dict[str, type] = {f.name: f.default_factory for f in dataclasses.fields(BridgeConfig)  # type: ignore[misc]

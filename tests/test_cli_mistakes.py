@@ -40,6 +40,12 @@ CASES = {
                                                 "folder 'missing' does not exist"),
     "simulate --plot without matplotlib": Case(("simulate", "--plot", "x.png"), 2, "firmware-bridge[plot]",
                                                env={"HIDE_MATPLOTLIB": "1"}),
+    # the filter's figures as the run takes them: the config's own with what --floor tells (the held slip
+    # model's rate from the slippery floor, the config's spread of 0) are refused before any run
+    "simulate --floor slippery with a held model of no spread": Case(
+        ("simulate", "--config", "c.toml", "--modes", "ogca", "--floor", "slippery", "--no-progress"), 2,
+        "(with what --floor slippery tells the filter): accel_slip_loss_std must be > 0",
+        files={"c.toml": "[filter.noise]\naccel_slip_loss_std = 0.0\n"}),
     # run
     "run --duration -5": Case(("run", "--duration", "-5"), 2, "--duration: must be a finite number > 0"),
     "run --duration 0": Case(("run", "--duration", "0"), 2, "--duration: must be a finite number > 0"),

@@ -47,6 +47,10 @@ def test_example_values_equal_the_schema_defaults():
     # a length of 0 divided every tick's update C (each tick failed, logged); a period of 0 failed each run
     ("[filter.noise]\naccel_slip_length_m = 0\n", "filter.noise.accel_slip_length_m", "must be > 0"),
     ("[filter.noise]\ncompass_update_period_s = 0.0\n", "filter.noise.compass_update_period_s", "must be > 0"),
+    # figures that are fine alone and not together: one model of the floor's slip, the held one with a spread
+    ("[filter.noise]\naccel_slip_rate_per_m = 0.2\naccel_slip_std = 0.01\naccel_slip_loss_std = 0.02\n",
+     "filter.noise", "two models of the floor's slip"),
+    ("[filter.noise]\naccel_slip_rate_per_m = 0.2\n", "filter.noise", "accel_slip_loss_std must be > 0"),
 ])
 def test_bad_config_names_key_and_file(tmp_path, text, key, fragment):
     path = tmp_path / "bad.toml"

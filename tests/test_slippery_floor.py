@@ -138,3 +138,8 @@ def test_simulate_tells_the_filter_the_floors_slip_for_the_accelerometer_modes()
     cfg = cfg.replace(filter=dataclasses.replace(cfg.filter, noise={"accel_slip_rate_per_m": 0.0}))
     mine = simulation_config(RunSpec(modes=("ogca",), floor="slippery", config=cfg)).filter.noise
     assert mine == {**told, "accel_slip_rate_per_m": 0.0}  # the config's wins
+    # a config that chose the Gauss-Markov model of the slip is told none of the held model's figures
+    # (the two models together are refused: tests/test_config.py)
+    cfg = cfg.replace(filter=dataclasses.replace(cfg.filter, noise={"accel_slip_std": 0.0122}))
+    assert simulation_config(RunSpec(modes=("ogca",), floor="slippery", config=cfg)).filter.noise == {
+        "accel_slip_std": 0.0122}

@@ -161,6 +161,9 @@ class NoiseConfig:
             problem = figure_problem(name, getattr(self, name))
             if problem is not None:
                 raise ValueError(f"NoiseConfig.{name} {problem}")
+        if self.accel_slip_rate_per_m > 0.0 and self.accel_slip_std > 0.0:
+            raise ValueError("NoiseConfig.accel_slip_rate_per_m and accel_slip_std are two models of the floor's "
+                             "slip (held episodes, Gauss-Markov): set one of them, not both")
         if self.accel_slip_rate_per_m > 0.0 and not self.accel_slip_loss_std > 0.0:
             raise ValueError("NoiseConfig.accel_slip_loss_std must be > 0 with accel_slip_rate_per_m > 0 (the held "
                              "slip model's episodes need a spread of their loss)")

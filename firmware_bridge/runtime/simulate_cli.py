@@ -142,6 +142,21 @@ def _report_failures(command: str, failures: list[Any]) -> None:
         print(f"firmware-bridge: {command}: {failure}", file=sys.stderr)
 
 
+def _check_filter_noise(spec: RunSpec) -> None:
+    """The filter's figures as the run takes them (the config's, with what the floor tells: :func:`simulation_config`)
+    are refused here in one line, before any run, if they do not go together."""
+    from firmware_bridge.errors import UsageError
+    from firmware_bridge.estimation.noise import NoiseConfig
+    from firmware_bridge.runtime.simulate import simulation_config
+
+    noise = simulation_config(spec).filter.noise
+    try:
+        NoiseConfig(**noise)
+    except ValueError as exc:
+        told = "" if noise == spec.config.filter.noise else f" (with what --floor {spec.floor} tells the filter)"
+        raise UsageError(f"[filter] noise{told}: {str(exc).removeprefix('NoiseConfig.')}") from None
+
+
 def simulate_command(args: Any, cfg: BridgeConfig) -> int:
     """Run ``simulate`` from parsed CLI arguments (options checked by the parser).
 
@@ -173,6 +188,7 @@ def simulate_command(args: Any, cfg: BridgeConfig) -> int:
                      config=cfg, capture_path=args.capture if i == 0 else None,
                      keep_trajectories=bool(args.plot or args.out) and i == 0)
              for i in range(n_runs)]
+    _check_filter_noise(specs[0])
     plain = config_to_plain(cfg)
     if plain["calibration"]["file"]:  # opened by the workers, whose folder is not this one
         plain["calibration"]["file"] = os.path.abspath(plain["calibration"]["file"])
