@@ -44,11 +44,10 @@ tracked as a matrix through the channels' updates; not taken from accel_update.p
 Where the note leaves a choice open, the reference takes the one the package
 documents (model.py, ikf.py), each re-written here:
 
-* H1 is evaluated at the best estimate of the *true* increments: the rotation from
-  the gyro, ``w = dpsi`` (zero at standstill, both encoders exactly 0: "H has only
-  -dt"), the distance from odometry, ``sR* = dS + w B/2``, ``sL* = dS - w B/2``
-  (the note writes H1 with the corrected measured ``dS_R, dS_L``; see the report
-  of tests/test_ikf_filter.py's comparison with that literal form);
+* H1 is evaluated at the corrected measured increments, as the note writes it: the
+  rotation from odometry, ``w = dth_O`` (zero at standstill, both encoders exactly 0:
+  "H has only -dt"), ``sR* = dS + w B/2 = dS_R``, ``sL* = dS - w B/2 = dS_L`` (model.py
+  says why not the gyro's rotation: the slip and the gyro's noise are in z1);
 * no gyro increment: theta_G follows odometry, and mode "gyro" falls back to the
   odometry heading;
 * a rejected update A: the heading follows the gyro over the interval (theta -= y)
@@ -203,8 +202,8 @@ class ReferenceIKF:
         for row, rate in zip(PARAMS, noise.parameter_rw_var_per_s()):
             Q[row, row] += rate * dt
 
-        # update A's measurement z1 = dth_O - dpsi, its H at the best estimate of the true increments
-        w = 0.0 if sr == 0.0 and sl == 0.0 else dpsi
+        # update A's measurement z1 = dth_O - dpsi, its H at the odometry's increments (no noise of z1 in H)
+        w = 0.0 if sr == 0.0 and sl == 0.0 else dth_o
         sr_t, sl_t = ds + w * b / 2.0, ds - w * b / 2.0
         H1 = (sr_t * _e(3) - sl_t * _e(4)) / b + (sr_t - sl_t) / b ** 2 * _e(5) - (w * _e(7) + dt * _e(8))
         g = n_dth_o - n_dpsi

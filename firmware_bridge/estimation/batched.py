@@ -574,14 +574,14 @@ class BatchedIKF:
         if cfg.update_a_on:
             if not all_gyro:
                 code_a[:] = np.where(gyro, _APPLIED, _SKIPPED)
-            # model.h_update_a_entries: H1 in columns (3, 4, 5, 7, 8) at sR* = dS + dpsi*B/2, sL* = dS - dpsi*B/2
-            d_over_b = ds / bb
-            half_psi = 0.5 * dpsi
+            # model.h_update_a_entries: H1 in columns (3, 4, 5, 7, 8) at the odometry's increments
+            # (sR/B, -sL/B, dth_O/B, -dth_O, -dt): no noise of z1 in H1
             h = self._h
-            np.add(d_over_b, half_psi, out=h[0])
-            np.subtract(half_psi, d_over_b, out=h[1])
-            np.divide(dpsi, bb, out=h[2])
-            np.negative(dpsi, out=h[3])
+            np.divide(sr, bb, out=h[0])
+            np.divide(sl, bb, out=h[1])
+            np.negative(h[1], out=h[1])
+            np.divide(dth_o, bb, out=h[2])
+            np.negative(dth_o, out=h[3])
             h[4] = -dt_s
             if not (vr.all() or vl.all()):  # some wheel increment is zero: any standstill?
                 still = (sr == 0.0) & (sl == 0.0)  # standstill: H1 = [0, ..., 0, -dt]

@@ -42,16 +42,22 @@ Measurement A (odometry vs gyro, same interval)::
     z1 = dth_O - dpsi,  H1 = [0, 0, 0, sR/B, -sL/B, (sR-sL)/B^2, 0, -dpsi, -dt]
     R1 = k_e*(|sR| + |sL|)/B^2 + arw^2*dt
 
-H1 is evaluated at the best estimate of the *true* wheel increments, not at the
-noisy measured ones: ``sR* = dS + dpsi*B/2``, ``sL* = dS - dpsi*B/2`` (mean
-distance from odometry, rotation from the gyro). At the noise-free truth they
-are the same (dpsi = (sR - sL)/B). With the measured ones the slip noise
-``(n_R - n_L)`` would sit both in z1 and in H1's wheelbase entry
-``(sR - sL)/B^2``, E[h5 * z1] = var(n_R - n_L)/B^3 > 0, and every straight metre
-would push b_hat (and, through the turn correlation, eps_G_hat) in one
-direction: an errors-in-variables bias measured at ~7 mm of wheelbase over two
-laps. ``dS`` is uncorrelated with ``n_R - n_L`` for equal wheel travel, and the
-gyro noise is ten times smaller than the slip noise.
+H1 is evaluated at the odometry's own (corrected) increments ``sR, sL``, and its
+gyro-scale entry at the odometry's rotation ``dth_O = (sR - sL)/B``, not at the gyro's
+``dpsi``: the noise of z1 must not sit in H1 (errors in variables). The wheel noise
+is slip, a difference between what the wheels rolled (the encoders count it
+exactly, to a tick) and how the robot moved; the gyro senses the motion, slip
+included, plus its own noise. So z1 = dth_O - dpsi carries the slip and the gyro's
+noise with a minus sign, and a rotation taken from the gyro carries them with a plus
+sign: E[h z1] = -(var(slip rotation) + var(gyro increment)) / B in the wheelbase
+column, and the same in the gyro scale's. On a straight leg the true rotation is
+the steering's few tenths of a degree per second, of the order of that noise, so
+every metre pushed b_hat - B eps_G_hat down: 7 mm of wheelbase, the wrong way,
+over the 20 s first leg of a UMBmark square (umbmark-ccw, seed 403; with the
+odometry's rotation 0.5 mm; the turn that followed was rejected by update A's gate
+for a second and left 1.6 deg of heading error). The odometry's rotation carries
+neither noise (the tick quantisation aside), and at the noise-free truth both are
+the same.
 
 The same wheel and gyro noises of this step drive the prediction (through G)
 and sit in z1, so the state and the measurement noise are correlated::
@@ -184,7 +190,8 @@ def process_noise(inc: Increments, noise: NoiseConfig) -> np.ndarray:
 
 
 def h_update_a_entries(inc: Increments) -> tuple[float, float, float, float, float]:
-    """H1's entries in columns (3, 4, 5, 7, 8), at sR* = dS + dpsi*B/2, sL* = dS - dpsi*B/2.
+    """H1's entries in columns (3, 4, 5, 7, 8), at the odometry's corrected increments (module docstring):
+    ``sR/B, -sL/B, dth_O/B, -dth_O, -dt`` with ``dth_O = (sR - sL)/B``.
 
     Standstill (both encoders report exactly zero): the true rotation is zero, so
     H1 = [0, ..., 0, -dt]: the gyro output is bias (plus noise) and observes it directly.
@@ -192,9 +199,8 @@ def h_update_a_entries(inc: Increments) -> tuple[float, float, float, float, flo
     if inc.ds_r_m == 0.0 and inc.ds_l_m == 0.0:
         return (0.0, 0.0, 0.0, 0.0, -inc.dt_s)
     b = inc.wheelbase_m
-    d_over_b = inc.ds_m / b
-    half_psi = 0.5 * inc.dpsi_rad
-    return (d_over_b + half_psi, -(d_over_b - half_psi), inc.dpsi_rad / b, -inc.dpsi_rad, -inc.dt_s)
+    dth = inc.dtheta_odo_rad
+    return (inc.ds_r_m / b, -inc.ds_l_m / b, dth / b, -dth, -inc.dt_s)
 
 
 def h_update_a(inc: Increments) -> np.ndarray:

@@ -72,8 +72,13 @@ __all__ = ["NoiseConfig"]
 class NoiseConfig:
     # -- encoders: variance of each wheel's increment per metre it rolled
     encoder_var_m2_per_m: float = 1.0e-6
-    # -- gyro: angle random walk (std of the integrated angle after 1 s of integration)
-    gyro_arw_rad_per_rtsec: float = math.radians(0.05)
+    # -- gyro: angle random walk (std of the integrated angle after 1 s of integration). The emulated
+    #    CRS03's white rate noise has a one-sided density of 0.05 (deg/s)/sqrt(Hz) (emulators/crs03.py),
+    #    whose integral grows by N^2/2 per second: 0.05/sqrt(2) = 0.0354 deg/sqrt(s) (tests/test_tune.py's
+    #    truth; measured through the bridge's chain at standstill, 0.1 s increments: 0.032-0.034). It was
+    #    0.05 (the density taken for the walk): twice the variance, which made ogcd's heading and position
+    #    conservative (docs/compass-deviation.md)
+    gyro_arw_rad_per_rtsec: float = math.radians(0.05 / math.sqrt(2.0))
     # -- compass: total std of one reading (accuracy 3-4 deg) and the time over which
     #    its error stays correlated; each reading's variance is inflated by
     #    2*tau/dt so that tau seconds of readings carry the information of one
