@@ -48,6 +48,11 @@ documents (model.py, ikf.py), each re-written here:
   rotation from odometry, ``w = dth_O`` (zero at standstill, both encoders exactly 0:
   "H has only -dt"), ``sR* = dS + w B/2 = dS_R``, ``sL* = dS - w B/2 = dS_L`` (model.py
   says why not the gyro's rotation: the slip and the gyro's noise are in z1);
+* R1 carries the two increments' relative timing (the note has none): the gyro's
+  increment covers the interval ``tau_r`` late and misses ``tau_r (w(t1) - w(t0))``,
+  taken as ``tau_r`` times this step's mean odometry rate less the previous step's
+  (zero before the first step); not a noise input of the prediction, so not in C;
+  a rejected update A's heading variance grows by it too (model.py);
 * no gyro increment: theta_G follows odometry, and mode "gyro" falls back to the
   odometry heading;
 * a rejected update A: the heading follows the gyro over the interval (theta -= y)
@@ -150,6 +155,7 @@ class ReferenceIKF:
         self.dwell_fine = lim / 9.0  # the time at each heading, in bins a ninth of the decorrelation angle
         self.dwell_bins = [0.0] * (max(9, math.ceil(2 * math.pi / self.dwell_fine - 1e-9)) if lim > 0 else 1)
         self.rotation = 0.0  # this step's rotation (the gyro's, else odometry's): the reading is older than the tick
+        self.odo_rate = 0.0  # the previous step's odometry rate dth_O/dt (update A's timing term)
 
     # -- one step of the main system, and its linearisation --------------------------------------
     def _propagate(self, dt: float, d_left: float, d_right: float, dpsi_meas: float | None):
@@ -207,7 +213,13 @@ class ReferenceIKF:
         sr_t, sl_t = ds + w * b / 2.0, ds - w * b / 2.0
         H1 = (sr_t * _e(3) - sl_t * _e(4)) / b + (sr_t - sl_t) / b ** 2 * _e(5) - (w * _e(7) + dt * _e(8))
         g = n_dth_o - n_dpsi
-        upd_a = {"z": dth_o - dpsi, "H": H1, "R": float(g @ V @ g), "C": G @ V @ g}
+        # the two increments' relative timing: the gyro's covers the interval tau_r late, so it misses
+        # tau_r (w(t1) - w(t0)), w(t1) - w(t0) taken as this step's mean odometry rate less the previous one's;
+        # no input of the prediction (not in V, G or C)
+        rate = dth_o / dt
+        timing = (noise.gyro_delay_residual_s * (rate - self.odo_rate)) ** 2
+        self.odo_rate = rate
+        upd_a = {"z": dth_o - dpsi, "H": H1, "R": float(g @ V @ g) + timing, "C": G @ V @ g, "timing": timing}
         self.step_c.V = V
         return F, Q, upd_a
 
@@ -279,7 +291,7 @@ class ReferenceIKF:
                 else:
                     out["A"] = "rejected"
                     self.nav.theta_rad -= y  # follow the gyro over a rejected interval
-                    self.P[2, 2] += cfg.noise.gyro_arw_rad_per_rtsec ** 2 * dt
+                    self.P[2, 2] += cfg.noise.gyro_arw_rad_per_rtsec ** 2 * dt + a["timing"]
         if cfg.mode in ("ogc", "ogcd", "ogca"):
             if compass is None:
                 out["B"] = "skipped"

@@ -39,8 +39,24 @@ respect to each noise (for a wheel, F's column 3/4 divided by s_i).
 
 Measurement A (odometry vs gyro, same interval)::
 
-    z1 = dth_O - dpsi,  H1 = [0, 0, 0, sR/B, -sL/B, (sR-sL)/B^2, 0, -dpsi, -dt]
-    R1 = k_e*(|sR| + |sL|)/B^2 + arw^2*dt
+    z1 = dth_O - dpsi,  H1 = [0, 0, 0, sR/B, -sL/B, (sR-sL)/B^2, 0, -dth_O, -dt]
+    R1 = k_e*(|sR| + |sL|)/B^2 + arw^2*dt + (tau_r * (w_k - w_(k-1)))^2,   w_k = dth_O,k / dt_k
+
+The last term of R1 is the two increments' relative timing. The gyro's rotation
+reaches the bridge late (the CRS03's output filter, the ADC's result age;
+runtime/feeds.py integrates each sample at its read time minus their mean, 17.9
+ms); what that leaves is ``tau_r`` (``NoiseConfig.gyro_delay_residual_s``): the gyro
+increment then covers ``[t0 - tau_r, t1 - tau_r]`` of the odometry's ``[t0, t1]``,
+so it misses ``tau_r * (w(t1) - w(t0))`` -- nothing at a constant rate, most at a
+turn's start and end, where the rate changes by 10 deg/s per 0.1 s tick (the
+controller's 100 deg/s^2). ``w(t1) - w(t0)`` is taken from the odometry's mean
+rates of this step and the one before (causal; over a ramp of several ticks the
+same, at a ramp's first and last tick half of it, one tick apart). It is no input
+of the prediction (the odometry's pose does not see it; in theta_G it telescopes to
+``tau_r * w``, bounded), so it adds nothing to C below, and ``H1 C = 0`` still holds.
+Without it update A's innovations at the turns' starts and ends were 4.7 times
+R1 (0.7 in the turns and on the straights; rectangle, Table 1, seeds 401-403), and
+the gyro bias learnt from them overconfident (docs/compass-deviation.md).
 
 H1 is evaluated at the odometry's own (corrected) increments ``sR, sL``, and its
 gyro-scale entry at the odometry's rotation ``dth_O = (sR - sL)/B``, not at the gyro's
@@ -96,7 +112,8 @@ from .state import N_STATES, PARAMETER_STATES
 
 __all__ = ["F_PATTERN", "G_PATTERN", "PARAM_ROWS", "transition_entries", "noise_entries",
            "noise_variances", "transition_matrix", "noise_matrix", "process_noise",
-           "h_update_a", "h_update_a_entries", "cross_covariance_a", "z_update_a", "r_update_a", "h_update_b", "r_update_b",
+           "h_update_a", "h_update_a_entries", "cross_covariance_a", "z_update_a", "r_update_a", "delay_var_a",
+           "h_update_b", "r_update_b",
            "compass_inflation", "ogc_compass_var", "HeadingDwell"]
 
 #: (row, col) of F's non-identity entries, per kind, in the order transition_entries returns them
@@ -232,11 +249,19 @@ def z_update_a(inc: Increments) -> float:
     return inc.dtheta_odo_rad - inc.dpsi_rad
 
 
-def r_update_a(inc: Increments, noise: NoiseConfig) -> float:
-    """R1: odometry rotation increment noise plus gyro increment noise (rad^2)."""
+def delay_var_a(noise: NoiseConfig, rate_change_rad_s: float) -> float:
+    """The relative timing's part of R1 (rad^2): ``(tau_r * (w_k - w_(k-1)))^2`` (module docstring)."""
+    d = noise.gyro_delay_residual_s * rate_change_rad_s
+    return d * d
+
+
+def r_update_a(inc: Increments, noise: NoiseConfig, rate_change_rad_s: float = 0.0) -> float:
+    """R1: odometry rotation increment noise plus gyro increment noise plus the relative timing's
+    (rad^2); ``rate_change_rad_s`` is ``w_k - w_(k-1)``, the odometry's mean yaw rate of this step less
+    the previous step's (module docstring)."""
     b = inc.wheelbase_m
     return (noise.encoder_var_m2_per_m * (abs(inc.ds_r_m) + abs(inc.ds_l_m)) / (b * b)
-            + noise.gyro_arw_rad_per_rtsec ** 2 * inc.dt_s)
+            + noise.gyro_arw_rad_per_rtsec ** 2 * inc.dt_s + delay_var_a(noise, rate_change_rad_s))
 
 
 def h_update_b() -> np.ndarray:

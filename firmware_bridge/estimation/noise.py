@@ -3,8 +3,10 @@
 Where the numbers come from (``/shared/protocols`` notes, seed paper Table 1):
 
 * Gyro (CRS03): no noise figure is documented (a stated gap). The documented
-  assumption is the ADXRS150 class, white rate noise 0.05 (deg/s)/sqrt(Hz),
-  i.e. an angle random walk of 0.05 deg/sqrt(s) = 8.73e-4 rad/sqrt(s).
+  assumption is the ADXRS150 class, white rate noise of one-sided density 0.05
+  (deg/s)/sqrt(Hz), i.e. an angle random walk of 0.05/sqrt(2) = 0.0354 deg/sqrt(s)
+  = 6.17e-4 rad/sqrt(s) (the integral of white noise of one-sided density N grows
+  by N^2/2 a second; it was taken as 0.05 deg/sqrt(s), twice the variance).
 * Compass (CMPS03): accuracy about 3-4 deg, resolution 0.1 deg. The accuracy is
   dominated by slowly varying deviation (hard/soft iron, tilt), not white noise,
   so the filter treats it as correlated: each reading's variance is inflated by
@@ -79,6 +81,15 @@ class NoiseConfig:
     #    0.05 (the density taken for the walk): twice the variance, which made ogcd's heading and position
     #    conservative (docs/compass-deviation.md)
     gyro_arw_rad_per_rtsec: float = math.radians(0.05 / math.sqrt(2.0))
+    # -- gyro vs odometry timing: the gyro increment's lag behind the odometry's over the same tick left
+    #    after runtime/feeds.py's compensation (17.9 ms: the CRS03's 10 Hz filter taken as first order, 15.9 ms,
+    #    and the ADS1115's mean result age, 2 ms). Update A's R1 carries (this * change of yaw rate)^2
+    #    (model.py). Measured on the emulated chain (z1 regressed on the true change of rate over each tick,
+    #    tests/test_update_a_timing.py): 5.8-6.6 ms on the rectangle without errors, 5.5-7.4 ms on umbmark-ccw
+    #    with Table 1's (the emulator's 200 Hz zero-order hold is 2.5 ms of it). The part's own figure leaves
+    #    as much open: "10 Hz (-3 dB, -90 deg)" (adc-and-gyro.md 2.4) is a second-order response, whose
+    #    group delay (22.5 ms as a Butterworth) is 6.6 ms more than the first-order filter's the feed removes
+    gyro_delay_residual_s: float = 0.006
     # -- compass: total std of one reading (accuracy 3-4 deg) and the time over which
     #    its error stays correlated; each reading's variance is inflated by
     #    2*tau/dt so that tau seconds of readings carry the information of one
