@@ -48,11 +48,12 @@ documents (model.py, ikf.py), each re-written here:
   rotation from odometry, ``w = dth_O`` (zero at standstill, both encoders exactly 0:
   "H has only -dt"), ``sR* = dS + w B/2 = dS_R``, ``sL* = dS - w B/2 = dS_L`` (model.py
   says why not the gyro's rotation: the slip and the gyro's noise are in z1);
-* R1 carries the two increments' relative timing (the note has none): the gyro's
-  increment covers the interval ``tau_r`` late and misses ``tau_r (w(t1) - w(t0))``,
-  taken as ``tau_r`` times this step's mean odometry rate less the previous step's
-  (zero before the first step); not a noise input of the prediction, so not in C;
-  a rejected update A's heading variance grows by it too (model.py);
+* R1 carries the two increments' relative timing (the note has none): a gyro
+  increment ``tau`` late misses ``tau (w(t1) - w(t0))``, with ``tau`` what is left after
+  the feed's compensation (std ``sigma_tau``) and ``w(t1) - w(t0)`` taken as this step's
+  mean odometry rate less the previous step's (zero before the first step): R1 plus
+  ``(sigma_tau (w_k - w_k-1))^2``; not a noise input of the prediction, so not in C; a
+  rejected update A's heading variance grows by it too (model.py);
 * no gyro increment: theta_G follows odometry, and mode "gyro" falls back to the
   odometry heading;
 * a rejected update A: the heading follows the gyro over the interval (theta -= y)
@@ -217,8 +218,9 @@ class ReferenceIKF:
         # tau_r (w(t1) - w(t0)), w(t1) - w(t0) taken as this step's mean odometry rate less the previous one's;
         # no input of the prediction (not in V, G or C)
         rate = dth_o / dt
-        timing = (noise.gyro_delay_residual_s * (rate - self.odo_rate)) ** 2
+        change = rate - self.odo_rate
         self.odo_rate = rate
+        timing = (noise.gyro_lag_std_s * change) ** 2
         upd_a = {"z": dth_o - dpsi, "H": H1, "R": float(g @ V @ g) + timing, "C": G @ V @ g, "timing": timing}
         self.step_c.V = V
         return F, Q, upd_a

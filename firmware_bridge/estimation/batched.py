@@ -213,7 +213,7 @@ class BatchedIKF:
             self._q_param = np.array(nz.parameter_rw_var_per_s())
             self._arw_var: float | np.ndarray = nz.gyro_arw_rad_per_rtsec ** 2
             self._k_e: float | np.ndarray = nz.encoder_var_m2_per_m
-            self._tau_r: float | np.ndarray = nz.gyro_delay_residual_s
+            self._lag_std: float | np.ndarray = nz.gyro_lag_std_s
             self._compass_var: float | np.ndarray = nz.compass_var_rad2
             self._compass_tau_s: float | np.ndarray = nz.compass_correlation_time_s
             self._lever_m: float | np.ndarray = nz.bump_lever_arm_m
@@ -230,7 +230,7 @@ class BatchedIKF:
             self._q_param = np.array([nz.parameter_rw_var_per_s() for nz in noises], dtype=float).T.copy()
             self._arw_var = col(lambda nz: nz.gyro_arw_rad_per_rtsec ** 2)
             self._k_e = col(lambda nz: nz.encoder_var_m2_per_m)
-            self._tau_r = col(lambda nz: nz.gyro_delay_residual_s)
+            self._lag_std = col(lambda nz: nz.gyro_lag_std_s)
             self._compass_var = col(lambda nz: nz.compass_var_rad2)
             self._compass_tau_s = col(lambda nz: nz.compass_correlation_time_s)
             self._lever_m = col(lambda nz: nz.bump_lever_arm_m)
@@ -599,7 +599,7 @@ class BatchedIKF:
             s = np.einsum("cn,cn->n", u[4:], h)
             s += (vr + vl) / (bb * bb)  # R1 (model.r_update_a)
             s += vg_step
-            v_delay = rate_change * self._tau_r
+            v_delay = rate_change * self._lag_std
             v_delay *= v_delay
             s += v_delay
             # u = P H^T + C: rows (0, 1, 2, 6) of the state/measurement noise correlation (model.py)

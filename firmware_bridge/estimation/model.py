@@ -40,23 +40,27 @@ respect to each noise (for a wheel, F's column 3/4 divided by s_i).
 Measurement A (odometry vs gyro, same interval)::
 
     z1 = dth_O - dpsi,  H1 = [0, 0, 0, sR/B, -sL/B, (sR-sL)/B^2, 0, -dth_O, -dt]
-    R1 = k_e*(|sR| + |sL|)/B^2 + arw^2*dt + (tau_r * (w_k - w_(k-1)))^2,   w_k = dth_O,k / dt_k
+    R1 = k_e*(|sR| + |sL|)/B^2 + arw^2*dt + (sigma_tau * (w_k - w_(k-1)))^2,   w_k = dth_O,k / dt_k
 
 The last term of R1 is the two increments' relative timing. The gyro's rotation
-reaches the bridge late (the CRS03's output filter, the ADC's result age;
-runtime/feeds.py integrates each sample at its read time minus their mean, 17.9
-ms); what that leaves is ``tau_r`` (``NoiseConfig.gyro_delay_residual_s``): the gyro
-increment then covers ``[t0 - tau_r, t1 - tau_r]`` of the odometry's ``[t0, t1]``,
-so it misses ``tau_r * (w(t1) - w(t0))`` -- nothing at a constant rate, most at a
-turn's start and end, where the rate changes by 10 deg/s per 0.1 s tick (the
-controller's 100 deg/s^2). ``w(t1) - w(t0)`` is taken from the odometry's mean
-rates of this step and the one before (causal; over a ramp of several ticks the
-same, at a ramp's first and last tick half of it, one tick apart). It is no input
-of the prediction (the odometry's pose does not see it; in theta_G it telescopes to
-``tau_r * w``, bounded), so it adds nothing to C below, and ``H1 C = 0`` still holds.
-Without it update A's innovations at the turns' starts and ends were 4.7 times
-R1 (0.7 in the turns and on the straights; rectangle, Table 1, seeds 401-403), and
-the gyro bias learnt from them overconfident (docs/compass-deviation.md).
+reaches the bridge late (the CRS03's output filter, the ADC's result age); the
+gyro feed integrates each sample at its read time minus their mean (24.5 ms,
+runtime/feeds.py), and what that leaves, ``tau`` (mean about 0, std ``sigma_tau``,
+``NoiseConfig.gyro_lag_std_s``), makes the gyro increment cover ``[t0 - tau, t1 -
+tau]`` of the odometry's ``[t0, t1]``: it misses ``tau * (w(t1) - w(t0))``, nothing
+at a constant rate, most at a turn's start and end, where the rate changes by 10
+deg/s per 0.1 s tick (the controller's 100 deg/s^2). ``w(t1) - w(t0)`` is taken
+from the odometry's mean rates of this step and the one before (causal; over a ramp
+of several ticks the same). The mean of the lag belongs in the feed, not in R1:
+with the feed at 17.9 ms the emulated chain's gyro lagged by 6.3 ms, a
+deterministic error of one sign at every turn's start and the other at its end,
+which as noise in R1 cancels over a turn only where the gain is the same at both
+ends: the gyro bias learnt from the turns carried the difference with the sign of
+the turns (mean pulls -1.2 sigma on umbmark-cw, +0.7 on umbmark-ccw, normalized RMS
+1.5-1.8; taken out of z1 from the consecutive mean rates, half a tick late, a pull
+of its own was left: tests/test_update_a_timing.py). The term is no input of the
+prediction (the odometry's pose does not see it; in theta_G the lag telescopes to
+``tau * w``, bounded), so it adds nothing to C below, and ``H1 C = 0`` still holds.
 
 H1 is evaluated at the odometry's own (corrected) increments ``sR, sL``, and its
 gyro-scale entry at the odometry's rotation ``dth_O = (sR - sL)/B``, not at the gyro's
@@ -250,8 +254,8 @@ def z_update_a(inc: Increments) -> float:
 
 
 def delay_var_a(noise: NoiseConfig, rate_change_rad_s: float) -> float:
-    """The relative timing's part of R1 (rad^2): ``(tau_r * (w_k - w_(k-1)))^2`` (module docstring)."""
-    d = noise.gyro_delay_residual_s * rate_change_rad_s
+    """The relative timing's part of R1 (rad^2): ``(sigma_tau * (w_k - w_(k-1)))^2`` (module docstring)."""
+    d = noise.gyro_lag_std_s * rate_change_rad_s
     return d * d
 
 

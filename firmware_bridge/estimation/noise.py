@@ -81,15 +81,14 @@ class NoiseConfig:
     #    0.05 (the density taken for the walk): twice the variance, which made ogcd's heading and position
     #    conservative (docs/compass-deviation.md)
     gyro_arw_rad_per_rtsec: float = math.radians(0.05 / math.sqrt(2.0))
-    # -- gyro vs odometry timing: the gyro increment's lag behind the odometry's over the same tick left
-    #    after runtime/feeds.py's compensation (17.9 ms: the CRS03's 10 Hz filter taken as first order, 15.9 ms,
-    #    and the ADS1115's mean result age, 2 ms). Update A's R1 carries (this * change of yaw rate)^2
-    #    (model.py). Measured on the emulated chain (z1 regressed on the true change of rate over each tick,
-    #    tests/test_update_a_timing.py): 5.8-6.6 ms on the rectangle without errors, 5.5-7.4 ms on umbmark-ccw
-    #    with Table 1's (the emulator's 200 Hz zero-order hold is 2.5 ms of it). The part's own figure leaves
-    #    as much open: "10 Hz (-3 dB, -90 deg)" (adc-and-gyro.md 2.4) is a second-order response, whose
-    #    group delay (22.5 ms as a Butterworth) is 6.6 ms more than the first-order filter's the feed removes
-    gyro_delay_residual_s: float = 0.006
+    # -- gyro vs odometry timing: what is left of the gyro increment's lag behind the odometry's after
+    #    runtime/feeds.py's compensation (24.5 ms: the CRS03's documented response read as second order, 22.5
+    #    ms, and the ADS1115's mean result age, 2 ms): update A's R1 carries (gyro_lag_std_s * (w_k - w_(k-1)))^2
+    #    (model.py). Measured on the emulated chain (z1 regressed on the
+    #    true change of rate over each tick, tests/test_update_a_timing.py): means of seeds 401-405 -0.2 to
+    #    -0.9 ms on four routes (-0.7 ms on the rectangle without errors), per seed -1.3 to +0.7 ms, RMS
+    #    0.5-1.0 ms: 1 ms. Before the feed took 24.5 ms it took 17.9 ms, and the lag left was 6.0-6.7 ms
+    gyro_lag_std_s: float = 0.001
     # -- compass: total std of one reading (accuracy 3-4 deg) and the time over which
     #    its error stays correlated; each reading's variance is inflated by
     #    2*tau/dt so that tau seconds of readings carry the information of one
