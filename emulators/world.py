@@ -95,12 +95,12 @@ TABLE1_PAPER_KEYS = ("eps_left", "eps_right", "wheelbase_error_m", "gyro_scale_e
 #: gives Table 1 as the detail of its Figs. 11 and 12, the filter's *estimates* over the run, and an
 #: estimate is no bound on the truth (ours after one lap: og 0.0019, ogc 0.0039 of a true 0.0078); no
 #: CRS03 source gives a scale tolerance; odometry does not depend on it. og's final position puts it at
-#: 0.0145 (residual 1.65 cm, og (7.7, -13.5) cm at 0.0148).
+#: 0.0129 (residual 1.3 cm, og (7.6, -12.8) cm), taken as 0.013.
 PAPER_ERRORS: dict[str, float] = {
     "eps_left": TABLE1_RANGES["eps_left"][0],  # -0.0038
     "eps_right": TABLE1_RANGES["eps_right"][1],  # +0.0010
     "wheelbase_error_m": TABLE1_RANGES["wheelbase_error_m"][1],  # 9 mm
-    "gyro_scale_error": 0.0145,  # above Table 1's +0.0078: fitted to og's final position (see above)
+    "gyro_scale_error": 0.013,  # above Table 1's +0.0078: fitted to og's final position (see above)
     "gyro_bias_rad_s": 0.5 * sum(TABLE1_RANGES["gyro_bias_rad_s"]),  # 0.0017 rad/s
 }
 #: the one of PAPER_ERRORS outside Table 1's box (above its top), and why: see the comment above
