@@ -154,6 +154,38 @@ def slip_candidate_var(noise: NoiseConfig) -> float:
     return noise.accel_slip_loss_mean ** 2 + noise.accel_slip_loss_std ** 2
 
 
+def episode_odds(mu: np.ndarray, sig: np.ndarray, s0: float, prior: float, mean: float, var: float
+                 ) -> tuple[list[float], list[tuple[float, float] | None]]:
+    """The held model's odds of "an episode at candidate b, none at the other open ones" against "none", per
+    open candidate (``mu``, ``sig`` their estimates and covariance; ``s0`` a candidate's prior variance,
+    ``prior`` its prior probability, the floor's loss ``N(mean, var)``): b's loss given the others are 0 is
+    ``N(mc, vc)`` (Gaussian conditioning); its likelihood that less the prior, ``1/V = 1/vc - 1/s0``, ``f =
+    V mc / vc``; the Bayes factor ``N(f; mean, V + var) / N(f; 0, V)`` times the prior odds. A candidate
+    nothing has been seen of has the prior odds and no fit (None); else its fit ``(f, V)``."""
+    odds: list[float] = []
+    fits: list[tuple[float, float] | None] = []
+    n = len(mu)
+    for b in range(n):
+        rest = [c for c in range(n) if c != b]
+        if rest:
+            g = np.linalg.solve(sig[np.ix_(rest, rest)], sig[rest, b])
+            mc, vc = mu[b] - float(g.dot(mu[rest])), sig[b, b] - float(g.dot(sig[rest, b]))
+        else:
+            mc, vc = float(mu[b]), float(sig[b, b])
+        info = 1.0 / vc - 1.0 / s0 if vc > 0.0 else 0.0
+        if info <= 1e-9 / s0:  # nothing seen of it: the prior odds
+            odds.append(prior / (1.0 - prior))
+            fits.append(None)
+            continue
+        v_l = 1.0 / info
+        f_l = v_l * mc / vc
+        log_bf = (-0.5 * (f_l - mean) ** 2 / (v_l + var) - 0.5 * math.log(v_l + var)
+                  + 0.5 * f_l * f_l / v_l + 0.5 * math.log(v_l))
+        odds.append(math.exp(min(math.log(prior / (1.0 - prior)) + log_bf, 700.0)))
+        fits.append((f_l, v_l))
+    return odds, fits
+
+
 def accel_block(noise: NoiseConfig) -> StateBlock:
     """The ``accel`` block: the velocities (their noise added as they are carried, :func:`carry_velocities`:
     no random walk in the prediction) and the biases (random constants with a small random walk); with
@@ -492,13 +524,9 @@ class UpdateC:
         """After C: the held model's bank (``extra`` the block's estimates before this step, ``dx`` the step's
         change so far). A candidate is an episode starting where it was opened, its loss held for
         ``accel_slip_length_m`` of wheel travel (its window: coupled and in C's rows), then 0; the candidates
-        are independent, each with a zero-mean prior. One spacing after its window, the oldest is decided:
-        the hypothesis "an episode there, none at the other open candidates" against "none" by the Bayes factor
-        of its loss given the others are 0 (its likelihood: the conditional posterior less its prior; the
-        hypothesis' prior the floor's N(mean, std^2)), each candidate's prior probability the floor's onset
-        rate over one spacing. More likely than not: an episode (the candidates that started inside its window
-        conditioned on 0, its loss reweighted to the floor's prior, then dropped: it is history); else
-        conditioned on 0 and dropped. A new candidate opens every spacing of travel."""
+        are independent, each with a zero-mean prior. Windows that have run their length close; one spacing
+        after its window the oldest candidate is decided (:meth:`_decide_oldest`); a new candidate opens every
+        spacing of travel (:meth:`_open_candidate`)."""
         assert self.slip_bank is not None
         noise = self.noise
         active = self.slip_bank.active
@@ -506,9 +534,8 @@ class UpdateC:
         f_orig = {j: float(extra[j - N_STATES]) for j in self.slip_cols}
         ell = noise.accel_slip_length_m
         spacing = ell / HELD_SLIP_SPACING
-        m, v = noise.accel_slip_loss_mean, noise.accel_slip_loss_std ** 2
         prior = 1.0 - math.exp(-noise.accel_slip_rate_per_m * spacing)
-        s0 = prior * (m * m + v)
+        s0 = prior * slip_candidate_var(noise)
         slots = self.slip_slots
         if not self._slip_started:  # the block's prior: every column empty
             self._slip_started = True
@@ -520,17 +547,6 @@ class UpdateC:
                 dx[j] = -f_orig[j]
         self.slip_odometer_m += d_step
         odo = self.slip_odometer_m
-
-        def mean(j: int) -> float:
-            return f_orig[j] + float(dx[j])
-
-        def drop(p: np.ndarray, dx: np.ndarray, i: int) -> tuple[np.ndarray, np.ndarray]:
-            j = self.slip_cols[i]
-            p, dx = self._reweight(p, dx, j, mean(j), 0.0, 0.0)
-            slots[i] = None
-            active[i] = False
-            return p, dx
-
         for i, slot in enumerate(slots):
             if slot is not None and active[i] and odo - slot[0] >= ell:
                 active[i] = False
@@ -538,87 +554,90 @@ class UpdateC:
             alive = sorted((slot[0], i) for i, slot in enumerate(slots) if slot is not None)
             if not alive or active[alive[0][1]] or odo - alive[0][0] < ell + spacing:
                 break
-            a = alive[0][1]
-            idx = [i for _, i in alive]
-            cols = [self.slip_cols[i] for i in idx]
-            mu = np.array([mean(j) for j in cols])
-            sig = p[np.ix_(cols, cols)]
-            odds = []
-            fits = []
-            for b in range(len(idx)):
-                rest = [c for c in range(len(idx)) if c != b]
-                if rest:
-                    g = np.linalg.solve(sig[np.ix_(rest, rest)], sig[rest, b])
-                    mc, vc = mu[b] - float(g.dot(mu[rest])), sig[b, b] - float(g.dot(sig[rest, b]))
-                else:
-                    mc, vc = float(mu[b]), float(sig[b, b])
-                info = 1.0 / vc - 1.0 / s0 if vc > 0.0 else 0.0
-                if info <= 1e-9 / s0:  # nothing seen of it: the prior odds
-                    odds.append(prior / (1.0 - prior))
-                    fits.append(None)
-                    continue
-                v_l = 1.0 / info
-                f_l = v_l * mc / vc
-                log_bf = (-0.5 * (f_l - m) ** 2 / (v_l + v) - 0.5 * math.log(v_l + v)
-                          + 0.5 * f_l * f_l / v_l + 0.5 * math.log(v_l))
-                odds.append(math.exp(min(math.log(prior / (1.0 - prior)) + log_bf, 700.0)))
-                fits.append((f_l, v_l))
-            w1 = odds[0] / (1.0 + sum(odds)) if fits[0] is not None else 0.0
-            if w1 > HELD_SLIP_MERGE_MIN:
-                # the two hypotheses for this candidate, merged by their probabilities (moment matching)
-                p0, dx0 = self._reweight(p, dx, self.slip_cols[a], mean(self.slip_cols[a]), 0.0, 0.0)
-                start = slots[a][0]
-                p1, dx1 = p, dx
-                overlapping = [i for _, i in alive[1:] if slots[i][0] < start + ell]
-                for i in overlapping:
-                    j = self.slip_cols[i]
-                    p1, dx1 = self._reweight(p1, dx1, j, f_orig[j] + float(dx1[j]), 0.0, 0.0)
-                j = self.slip_cols[a]
-                pff = float(p1[j, j])
-                info = 1.0 / pff - 1.0 / s0
-                v_l = 1.0 / info
-                f_l = v_l * (f_orig[j] + float(dx1[j])) / pff
-                pn = 1.0 / (info + 1.0 / v)
-                p1, dx1 = self._reweight(p1, dx1, j, f_orig[j] + float(dx1[j]), pn * (f_l / v_l + m / v), pn)
-                dxm = (1.0 - w1) * dx0 + w1 * dx1
-                e0, e1 = dx0 - dxm, dx1 - dxm
-                p = (1.0 - w1) * (p0 + np.outer(e0, e0)) + w1 * (p1 + np.outer(e1, e1))
-                p = 0.5 * (p + p.T)
-                dx = dxm
-                if w1 > 0.5:
-                    for i in overlapping:
-                        jj = self.slip_cols[i]
-                        p[jj, :] = 0.0
-                        p[:, jj] = 0.0
-                        dx[jj] = -f_orig[jj]
-                        slots[i] = None
-                        active[i] = False
-                    self.counts["slip_episodes"] += 1
-                else:
-                    self.counts["slip_none"] += 1
-                p[j, :] = 0.0
-                p[:, j] = 0.0
-                dx[j] = -f_orig[j]
-                slots[a] = None
-                active[a] = False
-            else:
-                p, dx = drop(p, dx, a)
-                self.counts["slip_none"] += 1
+            p, dx = self._decide_oldest(p, dx, [i for _, i in alive], f_orig, s0, prior)
         newest = max((slot[0] for slot in slots if slot is not None), default=-math.inf)
         if d_step > 0.0 and odo - newest >= spacing:
-            free = [i for i, slot in enumerate(slots) if slot is None]
-            if free:
-                i = free[0]
-                j = self.slip_cols[i]
-                p = p.copy()
-                p[j, :] = 0.0
-                p[:, j] = 0.0
-                p[j, j] = s0
-                slots[i] = [odo, 0.0, 0.0]
-                active[i] = True
-            else:
-                self.counts["slip_bank_full"] += 1
+            p = self._open_candidate(p, odo, s0)
         return p, dx
+
+    def _decide_oldest(self, p: np.ndarray, dx: np.ndarray, alive: list[int], f_orig: dict[int, float],
+                       s0: float, prior: float) -> tuple[np.ndarray, np.ndarray]:
+        """Decide the oldest open candidate (``alive[0]``; ``alive`` the bank's slots in their order of opening).
+        Its probability of an episode, ``w = O_a / (1 + sum_b O_b)`` over the odds of :func:`episode_odds`;
+        the two hypotheses, "none" (conditioned on 0) and "an episode" (the candidates that started inside its
+        window conditioned on 0, its loss reweighted to the floor's prior), merged by ``w`` (moment matching);
+        ``w`` above 0.5 closes those candidates too (one episode found). Below ``HELD_SLIP_MERGE_MIN``: none,
+        exactly. Then the candidate is dropped (its row and column cleared: it is history)."""
+        assert self.slip_bank is not None
+        noise = self.noise
+        active, slots = self.slip_bank.active, self.slip_slots
+        m, v = noise.accel_slip_loss_mean, noise.accel_slip_loss_std ** 2
+        a = alive[0]
+        cols = [self.slip_cols[i] for i in alive]
+        mu = np.array([f_orig[j] + float(dx[j]) for j in cols])
+        odds, fits = episode_odds(mu, p[np.ix_(cols, cols)], s0, prior, m, v)
+        w1 = odds[0] / (1.0 + sum(odds)) if fits[0] is not None else 0.0
+        j = self.slip_cols[a]
+        if not w1 > HELD_SLIP_MERGE_MIN:
+            p, dx = self._reweight(p, dx, j, f_orig[j] + float(dx[j]), 0.0, 0.0)
+            slots[a] = None
+            active[a] = False
+            self.counts["slip_none"] += 1
+            return p, dx
+        # the two hypotheses for this candidate, merged by their probabilities (moment matching)
+        p0, dx0 = self._reweight(p, dx, j, f_orig[j] + float(dx[j]), 0.0, 0.0)
+        start = slots[a][0]
+        p1, dx1 = p, dx
+        overlapping = [i for i in alive[1:] if slots[i][0] < start + noise.accel_slip_length_m]
+        for i in overlapping:
+            jj = self.slip_cols[i]
+            p1, dx1 = self._reweight(p1, dx1, jj, f_orig[jj] + float(dx1[jj]), 0.0, 0.0)
+        pff = float(p1[j, j])
+        info = 1.0 / pff - 1.0 / s0
+        v_l = 1.0 / info
+        f_l = v_l * (f_orig[j] + float(dx1[j])) / pff
+        pn = 1.0 / (info + 1.0 / v)
+        p1, dx1 = self._reweight(p1, dx1, j, f_orig[j] + float(dx1[j]), pn * (f_l / v_l + m / v), pn)
+        dxm = (1.0 - w1) * dx0 + w1 * dx1
+        e0, e1 = dx0 - dxm, dx1 - dxm
+        p = (1.0 - w1) * (p0 + np.outer(e0, e0)) + w1 * (p1 + np.outer(e1, e1))
+        p = 0.5 * (p + p.T)
+        dx = dxm
+        if w1 > 0.5:
+            for i in overlapping:
+                jj = self.slip_cols[i]
+                p[jj, :] = 0.0
+                p[:, jj] = 0.0
+                dx[jj] = -f_orig[jj]
+                slots[i] = None
+                active[i] = False
+            self.counts["slip_episodes"] += 1
+        else:
+            self.counts["slip_none"] += 1
+        p[j, :] = 0.0
+        p[:, j] = 0.0
+        dx[j] = -f_orig[j]
+        slots[a] = None
+        active[a] = False
+        return p, dx
+
+    def _open_candidate(self, p: np.ndarray, odo_m: float, s0: float) -> np.ndarray:
+        """A new candidate at the odometer's ``odo_m`` in the first free column, its prior ``s0`` (the bank full:
+        counted in ``slip_bank_full``, none opened)."""
+        assert self.slip_bank is not None
+        free = [i for i, slot in enumerate(self.slip_slots) if slot is None]
+        if not free:
+            self.counts["slip_bank_full"] += 1
+            return p
+        i = free[0]
+        j = self.slip_cols[i]
+        p = p.copy()
+        p[j, :] = 0.0
+        p[:, j] = 0.0
+        p[j, j] = s0
+        self.slip_slots[i] = [odo_m, 0.0, 0.0]
+        self.slip_bank.active[i] = True
+        return p
 
     def _reweight(self, p: np.ndarray, dx: np.ndarray, j: int, f_now: float, f_new: float, var_new: float
                   ) -> tuple[np.ndarray, np.ndarray]:
