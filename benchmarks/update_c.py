@@ -89,8 +89,14 @@ def main() -> None:
     slippery, slippery_runs = campaign(args.runs, args.seed, args.workers, "slippery", lever)
     today, today_runs = campaign(args.runs, args.seed, args.workers, "default", lever)
     verdict = claims(slippery, today, today_runs)
-    if args.json:
-        print(json.dumps({"slippery": slippery, "today": today, "claims": verdict}, indent=2, default=lambda v: None))
+    if args.json:  # with each run's final error per mode, and the paired differences they give
+        runs = {name: {"final_error_m": [{"seed": args.seed + i, **{m: r.metrics[m]["final_error_m"] for m in MODES}}
+                                         for i, r in enumerate(rs)],
+                       "paired_m": {f"{a}-{b}": dict(zip(("mean", "std_error"), paired(rs, a, b)))
+                                    for a, b in (("ogca", "ogc"), ("oga", "og"))}}
+                for name, rs in (("slippery", slippery_runs), ("today", today_runs))}
+        print(json.dumps({"slippery": slippery, "today": today, "runs": runs, "claims": verdict}, indent=2,
+                         default=lambda v: None))
         return
     _print(f"slippery floor, rectangle, accelerometer at {lever}", slippery)
     _print(f"today's floor, rectangle, accelerometer at {lever}", today)
