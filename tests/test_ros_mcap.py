@@ -26,6 +26,7 @@ from rosbags.typesys import Stores, get_typestore  # noqa: E402
 
 from firmware_bridge.config import default_config  # noqa: E402
 from firmware_bridge.devices.samples import EncoderSample  # noqa: E402
+from firmware_bridge.estimation.noise import NoiseConfig  # noqa: E402
 from firmware_bridge.ros.attach import attach_ros_outputs, build_ros_sinks  # noqa: E402
 from firmware_bridge.runtime.simulate import RunSpec, simulate_run  # noqa: E402
 from firmware_bridge.runtime.simulate_cli import _emulated  # noqa: E402
@@ -193,7 +194,11 @@ def test_gyro_samples_are_imu_angular_velocity_z_with_orientation_marked_absent(
     seen = [s for s in run["seen"]["gyro"] if not s.saturated]
     msgs = run["messages"]["/imu/gyro"]
     assert len(msgs) == len(seen) > 5000
-    var = math.radians(0.05) ** 2 * 100.0  # the ARW density over the 100 Hz sample rate (noise.py)
+    # the filter's angle random walk (its config, noise.py) as a density over the gyro's sample rate
+    cfg = run["cfg"]
+    noise = NoiseConfig(**cfg.filter.noise) if cfg.filter.noise else NoiseConfig()
+    assert cfg.gyro.rate_hz == 100.0
+    var = noise.gyro_arw_rad_per_rtsec ** 2 * cfg.gyro.rate_hz
     for (_, m), s in zip(msgs, seen):
         assert m.angular_velocity.z == s.rate_rad_s and m.angular_velocity.x == m.angular_velocity.y == 0.0
         assert _ns(m.header.stamp) == round(s.t_s * 1e9) and m.header.frame_id == "base_link"

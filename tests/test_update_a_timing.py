@@ -9,8 +9,11 @@
   the emulated chain) taken as noise in R1 pulls the bias with the turns' sign, and ignored puts the ramps' NIS
   at several times 1; taking it out of z1 from the consecutive mean rates leaves a pull of its own (so the
   mean lag belongs in the feed, runtime/feeds.py);
-* the emulated chain (the whole stack, ``simulate``): z1 regressed on the true change of yaw rate over each
-  tick gives a lag within the filter's sigma_tau of zero.
+
+The emulated chain's own figure (the whole stack, ``simulate``: z1 regressed on the true change of yaw rate over
+each tick, -0.7 ms left on seeds 1-5 with the feed at 24.5 ms, 6.0 ms with its former 17.9 ms) is a measurement
+of docs/compass-deviation.md, not a test here: at 2.6 s it cost the suite more than it guards once the feed's
+constant is fixed.
 """
 
 from __future__ import annotations
@@ -129,36 +132,3 @@ def test_a_lag_of_one_sign_as_noise_pulls_the_bias():
     assert none["ramps"] > 3.0 and abs(none["pull_mean"]) > 1.0, none
     compensated = _late_gyro_world(NoiseConfig(gyro_lag_std_s=0.0), 0.0)  # the lag taken out where it arises
     assert compensated["ramps"] < 1.2 and abs(compensated["pull_mean"]) < 0.25, compensated
-
-
-@pytest.mark.slow
-def test_the_emulated_chains_relative_delay_is_the_filters_figure(monkeypatch):
-    """The whole stack (rectangle, no systematic errors, the ideal floor): z1 = dth_O - dpsi of each tick
-    regressed on the true change of yaw rate over it, w(t1) - w(t0): its slope is the gyro's lag behind the
-    odometry left after runtime/feeds.py's compensation (measured -0.7 ms on seeds 1-5, each within -1.3 to
-    +0.7 ms; 6.0 ms with the feed's former 17.9 ms; noise.py)."""
-    from firmware_bridge.estimation.ikf import IndirectKalmanFilter
-    from firmware_bridge.runtime.simulate import RunSpec, simulate_run
-
-    rows: list[tuple[float, float, float, float, float]] = []
-    advance = IndirectKalmanFilter.advance
-
-    def recorded(self, t_s, dt_s, d_left_m, d_right_m, dpsi_rad, *args, **kwargs):
-        if dpsi_rad is not None:  # the filter's inputs: the bridge's increments over [t_s - dt_s, t_s]
-            rows.append((t_s, dt_s, d_left_m, d_right_m, dpsi_rad))
-        return advance(self, t_s, dt_s, d_left_m, d_right_m, dpsi_rad, *args, **kwargs)
-
-    monkeypatch.setattr(IndirectKalmanFilter, "advance", recorded)
-    res = simulate_run(RunSpec(route="rectangle", seed=1, modes=("og",), errors="none", nonsystematic=False,
-                               keep_trajectories=True))
-    truth = res.trajectories["truth"]
-    tt, th = truth[:, 0], np.unwrap(truth[:, 3])
-    a = np.array(rows)
-    t1, dt, dl, dr, dpsi = a.T
-    t0 = t1 - dt
-    z = (dr - dl) / B - dpsi  # the nominal robot: the filter's corrections are the start-up null's only
-    w = np.gradient(th, tt)
-    change = np.interp(t1, tt, w) - np.interp(t0, tt, w)
-    tau = float(np.sum(z * change) / np.sum(change * change))
-    assert len(a) > 500
-    assert abs(tau) < 1.5 * NoiseConfig().gyro_lag_std_s, f"relative delay {tau * 1e3:.2f} ms"
