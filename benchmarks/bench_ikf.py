@@ -65,7 +65,6 @@ class _FilterPyIKF:
         self.kf.x = np.zeros((9, 1))
         self._m2 = config.deviation_second_moments()
         self._dwell = model.HeadingDwell(math.radians(config.noise.compass_decorrelation_deg))
-        self._odo_rate = 0.0  # the previous step's odometry yaw rate (update A's timing term, model.py)
 
     def _feedback(self) -> None:
         d = self.kf.x[:, 0]
@@ -89,8 +88,7 @@ class _FilterPyIKF:
         kf.predict()
         # update A (correlated noise: FilterPy's M = cov(x, v))
         h = model.h_update_a(inc).reshape(1, 9)
-        rate_change, self._odo_rate = inc.dtheta_odo_rad / dt_s - self._odo_rate, inc.dtheta_odo_rad / dt_s
-        r = model.r_update_a(inc, noise, rate_change)
+        r = model.r_update_a(inc, noise)
         m = np.zeros((9, 1))
         m[[0, 1, 2, 6], 0] = model.cross_covariance_a(inc, noise)
         z = model.z_update_a(inc)
@@ -100,7 +98,7 @@ class _FilterPyIKF:
             self._feedback()
         else:  # a rejected update A: the heading follows the gyro over the interval (as the project does)
             self.nav.theta_rad -= z
-            kf.P[2, 2] += noise.gyro_arw_rad_per_rtsec ** 2 * dt_s + model.delay_var_a(noise, rate_change)
+            kf.P[2, 2] += noise.gyro_arw_rad_per_rtsec ** 2 * dt_s
         # update B (ogc's compass noise: the deviation it does not estimate, held while the heading is held)
         h2 = model.h_update_b().reshape(1, 9)
         y = wrap_pi(self.nav.theta_rad - compass_rad)

@@ -44,16 +44,11 @@ tracked as a matrix through the channels' updates; not taken from accel_update.p
 Where the note leaves a choice open, the reference takes the one the package
 documents (model.py, ikf.py), each re-written here:
 
-* H1 is evaluated at the corrected measured increments, as the note writes it: the
-  rotation from odometry, ``w = dth_O`` (zero at standstill, both encoders exactly 0:
-  "H has only -dt"), ``sR* = dS + w B/2 = dS_R``, ``sL* = dS - w B/2 = dS_L`` (model.py
-  says why not the gyro's rotation: the slip and the gyro's noise are in z1);
-* R1 carries the two increments' relative timing (the note has none): a gyro
-  increment ``tau`` late misses ``tau (w(t1) - w(t0))``, with ``tau`` what is left after
-  the feed's compensation (std ``sigma_tau``) and ``w(t1) - w(t0)`` taken as this step's
-  mean odometry rate less the previous step's (zero before the first step): R1 plus
-  ``(sigma_tau (w_k - w_k-1))^2``; not a noise input of the prediction, so not in C; a
-  rejected update A's heading variance grows by it too (model.py);
+* H1 is evaluated at the best estimate of the *true* increments: the rotation from
+  the gyro, ``w = dpsi`` (zero at standstill, both encoders exactly 0: "H has only
+  -dt"), the distance from odometry, ``sR* = dS + w B/2``, ``sL* = dS - w B/2``
+  (the note writes H1 with the corrected measured ``dS_R, dS_L``; see the report
+  of tests/test_ikf_filter.py's comparison with that literal form);
 * no gyro increment: theta_G follows odometry, and mode "gyro" falls back to the
   odometry heading;
 * a rejected update A: the heading follows the gyro over the interval (theta -= y)
@@ -168,7 +163,6 @@ class ReferenceIKF:
         self.dwell_fine = lim / 9.0  # the time at each heading, in bins a ninth of the decorrelation angle
         self.dwell_bins = [0.0] * (max(9, math.ceil(2 * math.pi / self.dwell_fine - 1e-9)) if lim > 0 else 1)
         self.rotation = 0.0  # this step's rotation (the gyro's, else odometry's): the reading is older than the tick
-        self.odo_rate = 0.0  # the previous step's odometry rate dth_O/dt (update A's timing term)
 
     # -- one step of the main system, and its linearisation --------------------------------------
     def _propagate(self, dt: float, d_left: float, d_right: float, dpsi_meas: float | None):
@@ -221,19 +215,12 @@ class ReferenceIKF:
         for row, rate in zip(PARAMS, noise.parameter_rw_var_per_s()):
             Q[row, row] += rate * dt
 
-        # update A's measurement z1 = dth_O - dpsi, its H at the odometry's increments (no noise of z1 in H)
-        w = 0.0 if sr == 0.0 and sl == 0.0 else dth_o
+        # update A's measurement z1 = dth_O - dpsi, its H at the best estimate of the true increments
+        w = 0.0 if sr == 0.0 and sl == 0.0 else dpsi
         sr_t, sl_t = ds + w * b / 2.0, ds - w * b / 2.0
         H1 = (sr_t * _e(3) - sl_t * _e(4)) / b + (sr_t - sl_t) / b ** 2 * _e(5) - (w * _e(7) + dt * _e(8))
         g = n_dth_o - n_dpsi
-        # the two increments' relative timing: the gyro's covers the interval tau_r late, so it misses
-        # tau_r (w(t1) - w(t0)), w(t1) - w(t0) taken as this step's mean odometry rate less the previous one's;
-        # no input of the prediction (not in V, G or C)
-        rate = dth_o / dt
-        change = rate - self.odo_rate
-        self.odo_rate = rate
-        timing = (noise.gyro_lag_std_s * change) ** 2
-        upd_a = {"z": dth_o - dpsi, "H": H1, "R": float(g @ V @ g) + timing, "C": G @ V @ g, "timing": timing}
+        upd_a = {"z": dth_o - dpsi, "H": H1, "R": float(g @ V @ g), "C": G @ V @ g}
         self.step_c.V = V
         return F, Q, upd_a
 
@@ -310,7 +297,7 @@ class ReferenceIKF:
                 else:
                     out["A"] = "rejected"
                     self.nav.theta_rad -= y  # follow the gyro over a rejected interval
-                    self.P[2, 2] += cfg.noise.gyro_arw_rad_per_rtsec ** 2 * dt + a["timing"]
+                    self.P[2, 2] += cfg.noise.gyro_arw_rad_per_rtsec ** 2 * dt
         if cfg.mode in ("ogc", "ogcd", "ogca"):
             if compass is None:
                 out["B"] = "skipped"

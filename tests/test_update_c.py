@@ -87,20 +87,15 @@ def test_update_c_equals_the_dense_reference(mode, lever, slip):
     fast = IndirectKalmanFilter(cfg, pose=(0.5, -1.0, 3.0))
     ref = ReferenceIKF(cfg, pose=(0.5, -1.0, 3.0))
     seen = set()
-    # the held model on seed 2's stream meets an exact tie after update A's timing term (docs/compass-deviation.md):
-    # at tick 19 two candidates' odds are equal (1.5e65 each), w1 = 0.5 to the last digits, and each
-    # implementation's rounding takes its own side of "more likely than not"; seed 3 has no tie
-    for inputs, acc in _with_accelerometer(3 if slip == "held" else 2, 1200, lever):
+    for inputs, acc in _with_accelerometer(2, 1200, lever):
         res = fast.step(*inputs, accel=acc)
         outcome = ref.step(*inputs, acc=acc)
         assert dict(res.updates) == outcome
         seen.update(outcome.items())
         assert fast.P.shape == ref.P.shape == ((31, 31) if slip == "held" else (14, 14) if slip else (13, 13))
         # the held model's candidates have sigmas of 0.35 %, and conditioning on them divides by their
-        # variances: the two implementations' rounding then reaches 4e-12 of the sigmas (not growing); without
-        # it the rounding peaks at 1.06e-12 (ticks 600-800 of 1200, 3e-13 after; the stateless ogca at the
-        # same ticks 9.6e-13, so not the slip state's), hence 2e-12
-        assert _normalised_cov_diff(fast.P, ref.P) < (1e-11 if slip == "held" else 2e-12)
+        # variances: the two implementations' rounding then reaches 4e-12 of the sigmas (not growing)
+        assert _normalised_cov_diff(fast.P, ref.P) < (1e-11 if slip == "held" else 1e-12)
         for name in ("x_m", "y_m", "theta_rad", "theta_gyro_rad", "eps_r", "eps_l", "b_m", "eps_g",
                      "bias_g_rad_s"):
             assert getattr(fast.nav, name) == pytest.approx(getattr(ref.nav, name), abs=1e-12, rel=0)

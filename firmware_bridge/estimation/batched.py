@@ -197,7 +197,6 @@ class BatchedIKF:
         self._gv = np.empty((2, 3, n))
         self._q3 = np.empty((2, 3, 3, n))
         self.compass_state = np.zeros(n, dtype=np.int8)
-        self._odo_rate = np.zeros(n)  # the odometry's corrected mean yaw rate of the previous step (update A's R1)
         self._reject_since = np.full(n, math.nan)
         self._consistent_n = np.zeros(n, dtype=np.int64)
         self._last_innovation = np.full(n, math.nan)
@@ -213,7 +212,6 @@ class BatchedIKF:
             self._q_param = np.array(nz.parameter_rw_var_per_s())
             self._arw_var: float | np.ndarray = nz.gyro_arw_rad_per_rtsec ** 2
             self._k_e: float | np.ndarray = nz.encoder_var_m2_per_m
-            self._lag_std: float | np.ndarray = nz.gyro_lag_std_s
             self._compass_var: float | np.ndarray = nz.compass_var_rad2
             self._compass_tau_s: float | np.ndarray = nz.compass_correlation_time_s
             self._lever_m: float | np.ndarray = nz.bump_lever_arm_m
@@ -230,7 +228,6 @@ class BatchedIKF:
             self._q_param = np.array([nz.parameter_rw_var_per_s() for nz in noises], dtype=float).T.copy()
             self._arw_var = col(lambda nz: nz.gyro_arw_rad_per_rtsec ** 2)
             self._k_e = col(lambda nz: nz.encoder_var_m2_per_m)
-            self._lag_std = col(lambda nz: nz.gyro_lag_std_s)
             self._compass_var = col(lambda nz: nz.compass_var_rad2)
             self._compass_tau_s = col(lambda nz: nz.compass_correlation_time_s)
             self._lever_m = col(lambda nz: nz.bump_lever_arm_m)
@@ -527,9 +524,6 @@ class BatchedIKF:
         else:
             dpsi = np.zeros(n)
         dth = np.where(gyro_heading, dpsi, dth_o) if heading_from_gyro else dth_o
-        odo_rate = dth_o / dt_s
-        rate_change = odo_rate - self._odo_rate  # update A's timing term (model.delay_var_a)
-        self._odo_rate = odo_rate
         a = 0.5 * dth
         a += self.theta_rad
         cs = self._cs
@@ -580,14 +574,14 @@ class BatchedIKF:
         if cfg.update_a_on:
             if not all_gyro:
                 code_a[:] = np.where(gyro, _APPLIED, _SKIPPED)
-            # model.h_update_a_entries: H1 in columns (3, 4, 5, 7, 8) at the odometry's increments
-            # (sR/B, -sL/B, dth_O/B, -dth_O, -dt): no noise of z1 in H1
+            # model.h_update_a_entries: H1 in columns (3, 4, 5, 7, 8) at sR* = dS + dpsi*B/2, sL* = dS - dpsi*B/2
+            d_over_b = ds / bb
+            half_psi = 0.5 * dpsi
             h = self._h
-            np.divide(sr, bb, out=h[0])
-            np.divide(sl, bb, out=h[1])
-            np.negative(h[1], out=h[1])
-            np.divide(dth_o, bb, out=h[2])
-            np.negative(dth_o, out=h[3])
+            np.add(d_over_b, half_psi, out=h[0])
+            np.subtract(half_psi, d_over_b, out=h[1])
+            np.divide(dpsi, bb, out=h[2])
+            np.negative(dpsi, out=h[3])
             h[4] = -dt_s
             if not (vr.all() or vl.all()):  # some wheel increment is zero: any standstill?
                 still = (sr == 0.0) & (sl == 0.0)  # standstill: H1 = [0, ..., 0, -dt]
@@ -599,9 +593,6 @@ class BatchedIKF:
             s = np.einsum("cn,cn->n", u[4:], h)
             s += (vr + vl) / (bb * bb)  # R1 (model.r_update_a)
             s += vg_step
-            v_delay = rate_change * self._lag_std
-            v_delay *= v_delay
-            s += v_delay
             # u = P H^T + C: rows (0, 1, 2, 6) of the state/measurement noise correlation (model.py)
             wr = vr / bb
             wl = vl / bb
@@ -626,7 +617,7 @@ class BatchedIKF:
                 c1, dx = self._gain(u, s, y, accept)
                 if rejected.any():  # follow the gyro over a rejected interval (see IndirectKalmanFilter)
                     self.theta_rad -= np.where(rejected, y, 0.0)
-                    v_rejected = np.where(rejected, vg_step + v_delay, 0.0)
+                    v_rejected = np.where(rejected, vg_step, 0.0)
             self._feedback(dx)
             downdates.append(c1)
         # ---- update B ----

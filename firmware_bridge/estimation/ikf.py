@@ -278,7 +278,6 @@ class IndirectKalmanFilter:
         self.last_rejected_a_rad = math.nan  # the innovation of the newest rejected update A
         self.last_rejected_a_s = math.nan  # and its innovation variance S
         self._last_rates = (0.0, 0.0)  # (speed m/s, yaw rate rad/s) of the newest increment (gap bounds)
-        self._odo_rate_rad_s = 0.0  # the odometry's corrected mean yaw rate of the previous step (update A's R1)
         self._rejected_run = unobserved.RejectionRun()  # rejected updates A since the last applied one
         #: update C (oga, ogca): its gate and bookkeeping (accel_update.py); its outcome of the newest step
         self._c = (accel_update.UpdateC(self.layout, config.noise, config.gate_c_chi2, config.accel_lever_arm_m,
@@ -334,8 +333,6 @@ class IndirectKalmanFilter:
                                         self.layout.coupling_values(inc))
         upd_a = upd_b = "off"
         nis_a = nis_b = None
-        rate = inc.dtheta_odo_rad / dt_s
-        rate_change, self._odo_rate_rad_s = rate - self._odo_rate_rad_s, rate  # update A's timing term (model.py)
         if self._a_on:
             if dpsi_rad is None:
                 upd_a = "skipped"
@@ -357,7 +354,7 @@ class IndirectKalmanFilter:
                     u = self.P.dot(h)
                     hph = float(h.dot(u))
                     u += np.array(c + (0.0, 0.0))[_C_ORDER]
-                s = hph + model.r_update_a(inc, noise, rate_change)
+                s = hph + model.r_update_a(inc, noise)
                 y = inc.dtheta_odo_rad - inc.dpsi_rad
                 nis_a = y * y / s
                 if nis_a <= cfg.gate_a_chi2:
@@ -374,7 +371,7 @@ class IndirectKalmanFilter:
                     self.last_rejected_a_rad = y
                     self.last_rejected_a_s = s
                     self.nav.theta_rad -= y
-                    self.P[2, 2] += noise.gyro_arw_rad_per_rtsec ** 2 * dt_s + model.delay_var_a(noise, rate_change)
+                    self.P[2, 2] += noise.gyro_arw_rad_per_rtsec ** 2 * dt_s
         if self._b_on:
             if compass_heading_rad is None:
                 upd_b = "skipped"
