@@ -3,7 +3,7 @@
 The campaign is the short version of ``benchmarks/update_c.py`` (50 runs per floor, in the README and
 docs/update-c.md): 8 runs of the rectangle on the slippery floor (seeds 401-408) and 6 on today's
 (401-406), og, ogc, ogca and oga on the same sensor stream, the accelerometer mounted at (0.10, 0,
-0.05) m as the README's example; the first slippery run is captured for the replay test. What is asserted is what the data show. The issue's claims that they do not show are
+0.05) m as the README's example; one slippery run (seed 405) is captured for the replay test. What is asserted is what the data show. The issue's claims that they do not show are
 asserted the other way round (so that a change which makes them hold is noticed), as
 tests/test_paper_claims.py does: ogca's final error is not 30 % below ogc's on the slippery floor
 (50 runs: 22 % on seeds 401-450 and on 501-550; the oracle bound in docs/update-c.md: removing every slip
@@ -36,6 +36,9 @@ pytestmark = pytest.mark.module_time(s=66)  # the longest modules start first (t
 MODES = ("og", "ogc", "ogca", "oga")
 N_SLIPPERY, N_TODAY = 8, 6
 SEED0 = 401
+#: the slippery run captured for the replay test: seed 405, where both channels of C reject (C twice, C_lat
+#: four times, measured), so the replay covers a rejected interval followed along and across the track
+CAPTURED = 4
 
 
 def _lever_config():
@@ -69,12 +72,12 @@ def campaign(tmp_path_factory) -> dict[str, Any]:
     cfg = _lever_config()
     capture = tmp_path_factory.mktemp("update_c") / "ogca.pcapng"
     specs = ([RunSpec(seed=SEED0 + i, modes=MODES, floor="slippery", config=cfg,
-                      capture_path=str(capture) if i == 0 else None) for i in range(N_SLIPPERY)]
+                      capture_path=str(capture) if i == CAPTURED else None) for i in range(N_SLIPPERY)]
              + [RunSpec(seed=SEED0 + i, modes=MODES, config=cfg) for i in range(N_TODAY)])
     with ProcessPoolExecutor(max_workers=2, mp_context=multiprocessing.get_context("fork")) as pool:
         out = list(pool.map(_run, specs))
     return {"slippery": [(r, n) for r, n, _ in out[:N_SLIPPERY]], "default": [(r, n) for r, n, _ in out[N_SLIPPERY:]],
-            "capture": capture, "live": out[0][2], "config": cfg}
+            "capture": capture, "live": out[CAPTURED][2], "config": cfg}
 
 
 def _metric(runs: list, mode: str, key: str) -> np.ndarray:
@@ -115,9 +118,9 @@ def test_on_todays_floor_ogca_is_no_worse_than_ogc_and_consistent(campaign):
 
 @pytest.mark.slow
 def test_a_replay_of_an_ogca_run_is_identical_to_it(campaign, tmp_path):
-    """The campaign's first slippery run (C_lat rejected in it; C's gate, widened by an episode's onset in the
-    held slip model, rejects nothing there): the accelerometer increments reach the filter through the tick
-    inputs, so a replay recomputes them from the recorded bytes and gets the same records."""
+    """The campaign's captured slippery run (seed 405: C and C_lat each rejected in it, followed along and
+    across the track): the accelerometer increments reach the filter through the tick inputs, so a replay
+    recomputes them from the recorded bytes and gets the same records."""
     from firmware_bridge.capture.replay import replay_capture
 
     path, live = campaign["capture"], campaign["live"]
@@ -127,7 +130,7 @@ def test_a_replay_of_an_ogca_run_is_identical_to_it(campaign, tmp_path):
     assert replayed == live
     mine = [r for r in live if r["mode"] == "ogca"]
     seen = {(k, r["updates"][k]) for r in mine for k in ("C", "C_lat")}
-    assert {("C", "applied"), ("C_lat", "applied"), ("C_lat", "rejected")} <= seen
+    assert {("C", "applied"), ("C", "rejected"), ("C_lat", "applied"), ("C_lat", "rejected")} <= seen
     assert set(mine[-1]["calib"]) >= {"accel_ux_m_s", "accel_bx_m_s2", "accel_uy_m_s", "accel_by_m_s2"}
     assert mine[-1]["calib"]["accel_bx_m_s2"] == pytest.approx(-9.80665 * math.sin(-0.002), abs=0.005)  # the tilt
     assert mine[-1]["calib"]["accel_by_m_s2"] == pytest.approx(9.80665 * math.sin(0.003), abs=0.005)
