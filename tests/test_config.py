@@ -51,6 +51,9 @@ def test_example_values_equal_the_schema_defaults():
     ("[filter.noise]\naccel_slip_rate_per_m = 0.2\naccel_slip_std = 0.01\naccel_slip_loss_std = 0.02\n",
      "filter.noise", "two models of the floor's slip"),
     ("[filter.noise]\naccel_slip_rate_per_m = 0.2\n", "filter.noise", "accel_slip_loss_std must be > 0"),
+    # episodes closer than their own length (an onset rate of 1e6 per m made every tick divide by zero)
+    ("[filter.noise]\naccel_slip_rate_per_m = 1e6\naccel_slip_loss_std = 0.025\n", "filter.noise",
+     "accel_slip_rate_per_m x accel_slip_length_m must be < 1"),
 ])
 def test_bad_config_names_key_and_file(tmp_path, text, key, fragment):
     path = tmp_path / "bad.toml"

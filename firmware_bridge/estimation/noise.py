@@ -164,6 +164,10 @@ class NoiseConfig:
         if self.accel_slip_rate_per_m > 0.0 and self.accel_slip_std > 0.0:
             raise ValueError("NoiseConfig.accel_slip_rate_per_m and accel_slip_std are two models of the floor's "
                              "slip (held episodes, Gauss-Markov): set one of them, not both")
+        if self.accel_slip_rate_per_m * self.accel_slip_length_m >= 1.0:
+            raise ValueError(f"NoiseConfig.accel_slip_rate_per_m x accel_slip_length_m must be < 1, got "
+                             f"{self.accel_slip_rate_per_m:g} x {self.accel_slip_length_m:g} (the held slip model's "
+                             f"episodes are apart: their mean gap, 1 / rate, longer than one episode)")
         if self.accel_slip_rate_per_m > 0.0 and not self.accel_slip_loss_std > 0.0:
             raise ValueError("NoiseConfig.accel_slip_loss_std must be > 0 with accel_slip_rate_per_m > 0 (the held "
                              "slip model's episodes need a spread of their loss)")
