@@ -193,22 +193,22 @@ def accel_block(noise: NoiseConfig) -> StateBlock:
     enters the position rows of F)."""
     v0, b0 = noise.accel_prior_velocity_std_m_s ** 2, noise.accel_prior_bias_std_m_s2 ** 2
     rw = noise.accel_bias_rw_std_m_s2_per_rtsec ** 2
+    what = ("the accelerometer's mounting point: velocity at the interval's start (m/s) and bias (m/s^2), x "
+            "forward and y left")
     if noise.accel_slip_rate_per_m > 0.0:  # the held model: a bank of candidate onsets
-        n = len(HELD_SLIP_STATES)
-        return StateBlock(BLOCK_NAME, STATES + HELD_SLIP_STATES, (0.0,) * (4 + n),
-                          (v0, b0, v0, b0) + (slip_candidate_var(noise),) * n, (0.0, rw, 0.0, rw) + (0.0,) * n,
-                          coupling=Coupling(tuple((r, 4 + i) for i in range(n) for r in (0, 1)), BankCoupling(n)),
-                          description="the accelerometer's mounting point: velocity at the interval's start "
-                                      "(m/s) and bias (m/s^2), x forward and y left; the slip episodes' "
-                                      "candidate onsets (held losses)")
-    if noise.accel_slip_std > 0.0:
-        return StateBlock(BLOCK_NAME, STATES + (SLIP_STATE,), (0.0,) * 5, (v0, b0, v0, b0, noise.accel_slip_std ** 2),
-                          (0.0, rw, 0.0, rw, 0.0), coupling=Coupling(((0, 4), (1, 4)), _slip_coupling),
-                          description="the accelerometer's mounting point: velocity at the interval's start "
-                                      "(m/s) and bias (m/s^2), x forward and y left; the wheels' slip fraction")
-    return StateBlock(BLOCK_NAME, STATES, (0.0, 0.0, 0.0, 0.0), (v0, b0, v0, b0), (0.0, rw, 0.0, rw),
-                      description="the accelerometer's mounting point: velocity at the interval's start "
-                                  "(m/s) and bias (m/s^2), x forward and y left")
+        slip, slip_var = HELD_SLIP_STATES, slip_candidate_var(noise)
+        values: Any = BankCoupling(len(slip))
+        what += "; the slip episodes' candidate onsets (held losses)"
+    elif noise.accel_slip_std > 0.0:
+        slip, slip_var, values = (SLIP_STATE,), noise.accel_slip_std ** 2, _slip_coupling
+        what += "; the wheels' slip fraction"
+    else:
+        return StateBlock(BLOCK_NAME, STATES, (0.0,) * 4, (v0, b0, v0, b0), (0.0, rw, 0.0, rw), description=what)
+    n = len(slip)
+    return StateBlock(BLOCK_NAME, STATES + slip, (0.0,) * (4 + n), (v0, b0, v0, b0) + (slip_var,) * n,
+                      (0.0, rw, 0.0, rw) + (0.0,) * n,
+                      coupling=Coupling(tuple((r, 4 + i) for i in range(n) for r in (0, 1)), values),
+                      description=what)
 
 
 @dataclass(frozen=True, slots=True)
@@ -360,13 +360,13 @@ class UpdateC:
         self._gate_bias_var = noise.accel_gate_bias_std_m_s2 ** 2
         #: the held slip model (accel_slip_rate_per_m > 0, docs/update-c.md, "Slip episodes as held steps"): the
         #: block's coupling that opens and closes the candidates' windows, and per bank column None (no
-        #: candidate) or [the odometer at its start]
+        #: candidate) or the odometer at its start (m)
         self.slip_bank: BankCoupling | None = None
         if self.slip_col is not None and noise.accel_slip_rate_per_m > 0.0:
             coupling = layout.block(BLOCK_NAME).coupling
             assert coupling is not None and isinstance(coupling.values, BankCoupling)
             self.slip_bank = coupling.values
-        self.slip_slots: list[list[float] | None] = [None] * len(self.slip_cols)
+        self.slip_slots: list[float | None] = [None] * len(self.slip_cols)
         self._slip_started = False
         self.slip_odometer_m = 0.0  # the wheel travel so far
         if self.slip_bank is not None:  # the candidates decided: an episode, none; a candidate not opened
@@ -402,11 +402,7 @@ class UpdateC:
                 self.counts[f"{name}_skipped"] += 1
             out, dx = self._restart(p, extra, inc, f_hat)
             if self.slip_col is not None:
-                dx += self._slip_step(inc, f_hat, f_hat)
-                if self.slip_bank is not None:
-                    out, dx = self._held_after(out, dx, inc, extra)
-                else:
-                    out = self._carry_slip(out, inc)
+                out, dx = self._slip_after(out, dx, inc, extra, f_hat, f_hat)
             return dict.fromkeys(UPDATE_NAMES, "skipped"), dict.fromkeys(UPDATE_NAMES), out, dx
         u_hat = tuple(float(extra[iu - N_STATES]) for iu, _ in self.cols)
         b_hat = tuple(float(extra[ib - N_STATES]) for _, ib in self.cols)
@@ -442,8 +438,7 @@ class UpdateC:
             nis_out[name] = nis
             if self.slip_bank is not None and ch == 0:
                 # the held model's gate: beyond what the noise and an episode starting here explain
-                nis = y * y / (s + (row.h_slip * self.noise.accel_slip_loss_mean) ** 2
-                               + (row.h_slip * self.noise.accel_slip_loss_std) ** 2)
+                nis = y * y / (s + row.h_slip * row.h_slip * slip_candidate_var(self.noise))
             k: np.ndarray | None
             if nis <= self.gate_chi2 or p[ib, ib] > self._gate_bias_var:  # gated once the bias is known
                 p, dx_ch = scalar_update(p, u, s, y)
@@ -487,12 +482,17 @@ class UpdateC:
         for (iu, _), row in zip(self.cols, rows):
             dx[iu] += row.du_m_s
         if self.slip_col is not None:
-            dx += self._slip_step(inc, f_hat, f_hat + float(dx[self.slip_col]))
-            if self.slip_bank is not None:
-                p, dx = self._held_after(p, dx, inc, extra)
-            else:
-                p = self._carry_slip(p, inc)
+            p, dx = self._slip_after(p, dx, inc, extra, f_hat, f_hat + float(dx[self.slip_col]))
         return outcomes, nis_out, p, dx
+
+    def _slip_after(self, p: np.ndarray, dx: np.ndarray, inc: Increments, extra: np.ndarray, f_start: float,
+                    f_now: float) -> tuple[np.ndarray, np.ndarray]:
+        """After C (applied or skipped): the slip's step (:meth:`_slip_step`), then the held model's bank
+        (:meth:`_held_after`) or the Gauss-Markov fraction carried (:meth:`_carry_slip`)."""
+        dx += self._slip_step(inc, f_start, f_now)
+        if self.slip_bank is not None:
+            return self._held_after(p, dx, inc, extra)
+        return self._carry_slip(p, inc), dx
 
     def _active_slip_cols(self) -> tuple[int, ...]:
         """The slip columns in this step's translation: the Gauss-Markov state, or the held model's open
@@ -548,14 +548,14 @@ class UpdateC:
         self.slip_odometer_m += d_step
         odo = self.slip_odometer_m
         for i, slot in enumerate(slots):
-            if slot is not None and active[i] and odo - slot[0] >= ell:
+            if slot is not None and active[i] and odo - slot >= ell:
                 active[i] = False
         while True:
-            alive = sorted((slot[0], i) for i, slot in enumerate(slots) if slot is not None)
+            alive = sorted((slot, i) for i, slot in enumerate(slots) if slot is not None)
             if not alive or active[alive[0][1]] or odo - alive[0][0] < ell + spacing:
                 break
             p, dx = self._decide_oldest(p, dx, [i for _, i in alive], f_orig, s0, prior)
-        newest = max((slot[0] for slot in slots if slot is not None), default=-math.inf)
+        newest = max((slot for slot in slots if slot is not None), default=-math.inf)
         if d_step > 0.0 and odo - newest >= spacing:
             p = self._open_candidate(p, odo, s0)
         return p, dx
@@ -586,9 +586,9 @@ class UpdateC:
             return p, dx
         # the two hypotheses for this candidate, merged by their probabilities (moment matching)
         p0, dx0 = self._reweight(p, dx, j, f_orig[j] + float(dx[j]), 0.0, 0.0)
-        start = slots[a][0]
+        start = slots[a]
         p1, dx1 = p, dx
-        overlapping = [i for i in alive[1:] if slots[i][0] < start + noise.accel_slip_length_m]
+        overlapping = [i for i in alive[1:] if slots[i] < start + noise.accel_slip_length_m]
         for i in overlapping:
             jj = self.slip_cols[i]
             p1, dx1 = self._reweight(p1, dx1, jj, f_orig[jj] + float(dx1[jj]), 0.0, 0.0)
@@ -635,7 +635,7 @@ class UpdateC:
         p[j, :] = 0.0
         p[:, j] = 0.0
         p[j, j] = s0
-        self.slip_slots[i] = [odo_m, 0.0, 0.0]
+        self.slip_slots[i] = odo_m
         self.slip_bank.active[i] = True
         return p
 
