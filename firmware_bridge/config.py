@@ -366,7 +366,7 @@ def _cross_check(obj: Any, section: str, source: str) -> None:
     if isinstance(obj, EmulationConfig) and obj.laps != 1 and obj.route in ROUTES_WITHOUT_LAPS:
         raise ConfigError(f"route {obj.route!r} has no laps (leave laps at 1)", key="emulation.laps", source=source)
     if isinstance(obj, FilterSection) and obj.noise:
-        from firmware_bridge.estimation.noise import NoiseConfig, figure_problem
+        from firmware_bridge.estimation.noise import NoiseConfig, figure_problem, figures_problem
 
         valid = {f.name for f in dataclasses.fields(NoiseConfig)}
         for k in obj.noise:
@@ -376,10 +376,9 @@ def _cross_check(obj: Any, section: str, source: str) -> None:
             problem = figure_problem(k, obj.noise[k])
             if problem is not None:
                 raise ConfigError(problem, key=f"filter.noise.{k}", source=source)
-        try:  # the figures together (one model of the floor's slip, its spread given)
-            NoiseConfig(**obj.noise)
-        except ValueError as exc:
-            raise ConfigError(str(exc).removeprefix("NoiseConfig."), key="filter.noise", source=source) from None
+        problem = figures_problem(obj.noise)  # the figures together (one model of the floor's slip, ...)
+        if problem is not None:
+            raise ConfigError(problem, key="filter.noise", source=source)
 
 
 _SECTIONS: dict[str, type] = {f.name: f.default_factory for f in dataclasses.fields(BridgeConfig)  # type: ignore[misc]

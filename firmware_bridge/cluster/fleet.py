@@ -30,6 +30,7 @@ from firmware_bridge.cluster.montecarlo import config_from_plain, config_to_plai
 from firmware_bridge.cluster.tables import Column
 from firmware_bridge.config import BridgeConfig
 from firmware_bridge.errors import CaptureError
+from firmware_bridge.estimation.accel_update import UPDATE_NAMES
 from firmware_bridge.runtime.simulate import CALIBRATION_NAMES
 
 __all__ = ["ReplayTask", "run_replay_task", "fleet_captures", "fleet_command", "FLEET_COLUMNS", "DEVICES"]
@@ -37,7 +38,7 @@ __all__ = ["ReplayTask", "run_replay_task", "fleet_captures", "fleet_command", "
 DEVICES = ("robot", "encoders", "gyro", "compass", "accel")
 #: the updates a record may carry: A and B in every mode's record, C (along the track) and C_lat (across it)
 #: only in oga and ogca's (estimation/accel_update.py); a row's columns of an update it lacks are null
-UPDATES = ("A", "B", "C", "C_lat")
+UPDATES = ("A", "B") + UPDATE_NAMES
 _ROTATED = re.compile(r"^(?P<stem>.+)\.(?P<n>\d+)\.pcapng$")
 
 
@@ -163,7 +164,7 @@ def _row(path: str, mode: str, counts: _ModeCounts, summary: Mapping[str, Any], 
         "bad_records": stats.get("undecodable_records", 0) + stats.get("bad_records", 0),
         "warnings": len(summary["warnings"]),
     }
-    for key in ("C", "C_lat"):
+    for key in UPDATE_NAMES:
         col = key.lower()
         carried = key in counts.seen
         applied, rejected = u[f"{key}:applied"], u[f"{key}:rejected"]

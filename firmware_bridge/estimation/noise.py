@@ -63,6 +63,7 @@ Where the numbers come from (``/shared/protocols`` notes, seed paper Table 1):
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass
 
 __all__ = ["NoiseConfig"]
@@ -219,4 +220,15 @@ def figure_problem(name: str, value: object) -> str | None:
         return f"must be > 0, got {value!r}"
     if value < 0 and not name.endswith(("_mean", "_mean_m", "_mean_rad_s")):
         return f"must be >= 0 (only a mean may be negative), got {value!r}"
+    return None
+
+
+def figures_problem(figures: Mapping[str, float]) -> str | None:
+    """What is wrong with a set of ``[filter] noise`` figures taken together (None: nothing), in the words of
+    :class:`NoiseConfig`'s checks without its class name: each figure, then how they go together (one model
+    of the floor's slip, the held model's spread and spacing)."""
+    try:
+        NoiseConfig(**figures)
+    except ValueError as exc:
+        return str(exc).removeprefix("NoiseConfig.")
     return None

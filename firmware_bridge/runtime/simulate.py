@@ -134,9 +134,10 @@ def simulation_config(spec: RunSpec) -> BridgeConfig:
     if any(m in ACCEL_MODES for m in spec.modes):
         if not cfg.accel.enabled:
             cfg = cfg.replace(accel=dataclasses.replace(cfg.accel, enabled=True, transport="emu:i2c"))
-        told = {k: v for k, v in floor_filter_noise(spec.floor).items() if k not in cfg.filter.noise}
-        if float(cfg.filter.noise.get("accel_slip_std", 0.0)) > 0.0:
-            told = {}  # the config chose the Gauss-Markov model of the slip: the held model's figures are not told
+        # a config that chose the Gauss-Markov model of the slip is told none of the held model's figures
+        gauss_markov = float(cfg.filter.noise.get("accel_slip_std", 0.0)) > 0.0
+        told = {} if gauss_markov else {k: v for k, v in floor_filter_noise(spec.floor).items()
+                                        if k not in cfg.filter.noise}
         if told:
             cfg = cfg.replace(filter=dataclasses.replace(cfg.filter, noise={**cfg.filter.noise, **told}))
     return cfg

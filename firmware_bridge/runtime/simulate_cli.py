@@ -146,15 +146,14 @@ def _check_filter_noise(spec: RunSpec) -> None:
     """The filter's figures as the run takes them (the config's, with what the floor tells: :func:`simulation_config`)
     are refused here in one line, before any run, if they do not go together."""
     from firmware_bridge.errors import UsageError
-    from firmware_bridge.estimation.noise import NoiseConfig
+    from firmware_bridge.estimation.noise import figures_problem
     from firmware_bridge.runtime.simulate import simulation_config
 
     noise = simulation_config(spec).filter.noise
-    try:
-        NoiseConfig(**noise)
-    except ValueError as exc:
+    problem = figures_problem(noise)
+    if problem is not None:
         told = "" if noise == spec.config.filter.noise else f" (with what --floor {spec.floor} tells the filter)"
-        raise UsageError(f"[filter] noise{told}: {str(exc).removeprefix('NoiseConfig.')}") from None
+        raise UsageError(f"[filter] noise{told}: {problem}")
 
 
 def simulate_command(args: Any, cfg: BridgeConfig) -> int:
