@@ -277,6 +277,8 @@ class IndirectKalmanFilter:
         self.counts = {"A_applied": 0, "A_rejected": 0, "B_applied": 0, "B_rejected": 0, "B_resets": 0}
         self.last_rejected_a_rad = math.nan  # the innovation of the newest rejected update A
         self.last_rejected_a_s = math.nan  # and its innovation variance S
+        #: the newest update B's signed innovation (rad; NaN when B was off or skipped): tune's whiteness
+        self.last_innovation_b_rad = math.nan
         self._last_rates = (0.0, 0.0)  # (speed m/s, yaw rate rad/s) of the newest increment (gap bounds)
         self._rejected_run = unobserved.RejectionRun()  # rejected updates A since the last applied one
         #: update C (oga, ogca): its gate and bookkeeping (accel_update.py); its outcome of the newest step
@@ -372,6 +374,7 @@ class IndirectKalmanFilter:
                     self.last_rejected_a_s = s
                     self.nav.theta_rad -= y
                     self.P[2, 2] += noise.gyro_arw_rad_per_rtsec ** 2 * dt_s
+        self.last_innovation_b_rad = math.nan
         if self._b_on:
             if compass_heading_rad is None:
                 upd_b = "skipped"
@@ -439,6 +442,7 @@ class IndirectKalmanFilter:
             hph = float(h.dot(u))
             s = hph + r
             nis = y * y / (hph + raw_var)
+        self.last_innovation_b_rad = y
         if nis <= cfg.gate_b_chi2:
             self.P, dx = scalar_update(self.P, u, s, y)
             self._feedback(dx)
