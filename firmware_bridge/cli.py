@@ -148,8 +148,10 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--sample", type=A.integer(1, 100000), metavar="K",
                    help="K seeded random settings, each figure uniform in [LO, HI], instead of the grid")
     t.add_argument("--seed", type=A.integer(), default=1, metavar="S", help="seed of --sample (default 1)")
-    t.add_argument("--mode", choices=["og", "ogc"], default="ogc",
-                   help="the filter mode the settings are scored in (default ogc: updates A and B)")
+    t.add_argument("--mode", choices=["og", "ogc", "ogcd"], default="ogc",
+                   help="the filter mode the settings are scored in (default ogc: updates A and B); a mode "
+                        "with block states (ogcd: the compass deviation) steps one single filter per setting, "
+                        "slower")
     t.add_argument("--top", type=A.integer(1, 1000), default=5, metavar="K", help="settings listed (default 5)")
     t.add_argument("--config", metavar="FILE", help="TOML config (its [filter] noise is the base of the settings)")
     _executor_options(t, "captures")

@@ -7,11 +7,16 @@
   winner is within one grid step of the angle random walk that noise means.
 * Its wall time against N separate replays of the capture, measured in one run, and the
   two agree on every setting's consistency.
+* Modes with block states (ogcd), which the batched filter refuses, step one single filter per
+  setting (``FilterStepper``): on the nine-state modes it gives the batched stepper's codes, NIS
+  and innovations tick by tick and the same sums; ``tune --mode ogcd`` finds the compass's white
+  noise the world used, and its config's own setting is the replay's own ogcd filter.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
 import os
 import subprocess
@@ -24,8 +29,10 @@ import numpy as np
 import pytest
 
 from firmware_bridge.capture.replay import CaptureReplay
+from firmware_bridge.cli import main
 from firmware_bridge.cluster.montecarlo import config_to_plain
 from firmware_bridge.config import default_config
+from firmware_bridge.estimation.batched import UPDATE_CODES
 from firmware_bridge.estimation.ikf import IndirectKalmanFilter
 from firmware_bridge.estimation.noise import NoiseConfig
 from firmware_bridge.runtime.assembly import filter_config_from
@@ -33,8 +40,14 @@ from firmware_bridge.runtime.bridge import NavigationBridge
 from firmware_bridge.runtime.clock import SimClock
 from firmware_bridge.runtime.feeds import EncoderFeed
 from firmware_bridge.runtime.simulate import RunSpec, simulate_run
-from firmware_bridge.tuning.consistency import truncated_chi2_moments
-from firmware_bridge.tuning.stepper import BatchedStepper, batched_filters
+from firmware_bridge.tuning.consistency import InnovationStats, truncated_chi2_moments
+from firmware_bridge.tuning.stepper import (
+    BatchedStepper,
+    FilterStepper,
+    batched_filters,
+    single_filters,
+    stepper_for,
+)
 from firmware_bridge.tuning.streams import decode_capture
 from firmware_bridge.tuning.tune import TuneTask, rank, run_tune_task
 
@@ -62,6 +75,12 @@ def noisy_captures(tmp_path_factory) -> list[Path]:
     return paths
 
 
+@pytest.fixture(scope="module")
+def ogc_stream(noisy_captures):
+    """The first capture decoded once (its replay's ogc records kept); its tick inputs serve every mode."""
+    return decode_capture(str(noisy_captures[0]), default_config(), mode="ogc", keep_records=True)
+
+
 def _settings(n: int) -> list[NoiseConfig]:
     base = NoiseConfig()
     return [dataclasses.replace(base, gyro_arw_rad_per_rtsec=base.gyro_arw_rad_per_rtsec * f,
@@ -69,9 +88,8 @@ def _settings(n: int) -> list[NoiseConfig]:
             for f, g, h in zip(np.linspace(0.5, 3.0, n), np.linspace(0.6, 1.5, n), np.linspace(2.0, 0.5, n))]
 
 
-def test_the_batched_step_is_the_bridge_step_of_single_filters(noisy_captures):
-    cfg = default_config()
-    stream = decode_capture(str(noisy_captures[0]), cfg, mode="ogc", keep_records=True)
+def test_the_batched_step_is_the_bridge_step_of_single_filters(ogc_stream):
+    stream = ogc_stream
     noises = _settings(5)
     filters = batched_filters(stream.config, "ogc", noises, stream.startup)
     stepper = BatchedStepper(filters)
@@ -166,3 +184,120 @@ def test_tune_against_n_separate_replays_same_verdicts_and_its_speed_up(noisy_ca
         print(f"\ntune, {len(settings) - 1} settings over one capture: batched {batched_s:.2f} s, "
               f"{len(settings) - 1} separate replays {separate_s:.2f} s: {speed_up:.1f}x")
     assert speed_up > 2.0
+
+
+def _degraded(ticks: list) -> list:
+    """The recorded ticks with what a clean simulated run lacks: encoder gaps (fused ticks dropped), the
+    gyro lost after rejections (skipped A), compass readings missing (skipped B), and a compass 0.6 rad
+    off for 15 s (rejected, failed, then reset to it; and again once it is right)."""
+    out = []
+    fused = 0
+    for t in ticks:
+        if t.increment is None or not t.increment.t1_s > t.increment.t0_s:
+            out.append(t)
+            continue
+        fused += 1
+        if fused % 97 == 0:
+            continue  # the next increment starts after this one's end: an encoder gap
+        if fused % 61 in (1, 2):
+            t = dataclasses.replace(t, dpsi_rad=None)
+        if t.compass is not None:
+            if fused % 7 == 0:
+                t = dataclasses.replace(t, compass=None)
+            elif 300 <= fused < 450:
+                t = dataclasses.replace(t, compass=dataclasses.replace(t.compass,
+                                                                       heading_rad=t.compass.heading_rad + 0.6))
+        out.append(t)
+    return out
+
+
+@pytest.mark.parametrize("mode", ["og", "ogc"])
+def test_the_per_filter_stepper_is_the_batched_one_on_the_nine_state_modes(ogc_stream, mode):
+    """Both steppers on one stream: the same codes, NIS and innovations B tick by tick (NaN in the same
+    places: off, skipped), and the same InnovationStats sums to 1e-12."""
+    stream = ogc_stream
+    ticks = _degraded(stream.ticks)
+    noises = _settings(4)
+    batched = stepper_for(stream.config, mode, noises, stream.startup)
+    assert isinstance(batched, BatchedStepper)  # nine states: the batched filter takes the mode
+    single = FilterStepper(single_filters(stream.config, mode, noises, stream.startup))
+    stats = {"batched": InnovationStats(4), "single": InnovationStats(4)}
+    seen = np.zeros((2, len(UPDATE_CODES)), dtype=bool)
+    for inputs in ticks:
+        out = {}
+        for name, stepper in (("batched", batched), ("single", single)):
+            codes = stepper.step(inputs)
+            out[name] = codes
+            if codes is not None:
+                stats[name].add(codes[0], codes[1], stepper.last_nis_a, stepper.last_nis_b, stepper.last_innovation_b)
+        if out["batched"] is None:
+            assert out["single"] is None
+            continue
+        for k in (0, 1):
+            assert out["single"][k].tolist() == out["batched"][k].tolist(), inputs.index
+            seen[k, out["single"][k]] = True
+        for attr in ("last_nis_a", "last_nis_b", "last_innovation_b"):
+            np.testing.assert_allclose(getattr(single, attr), getattr(batched, attr), rtol=1e-9, atol=1e-12,
+                                       equal_nan=True, err_msg=f"{attr}, tick {inputs.index}")
+    assert single.fused == batched.fused > 700 and single.held == batched.held
+    assert single.encoder_gaps == batched.encoder_gaps > 5
+    names = np.array(UPDATE_CODES)
+    assert set(names[seen[0]]) == {"applied", "rejected", "skipped"}
+    assert set(names[seen[1]]) == ({"applied", "rejected", "skipped", "reset"} if mode == "ogc" else {"off"})
+    a, b = stats["single"].to_plain(), stats["batched"].to_plain()
+    for key in ("a_n", "a_rejected", "b_n", "b_rejected"):
+        assert a[key] == b[key], key
+    for key in ("a_sum", "b_sum", "q"):
+        np.testing.assert_allclose(a[key], b[key], rtol=1e-12, equal_nan=True, err_msg=key)
+    if mode == "ogc":
+        assert all(math.isfinite(q) for q in a["q"])
+    else:
+        assert a["b_n"] == [0] * 4 and all(math.isnan(q) for q in a["q"])
+
+
+def test_tune_ogcd_finds_the_compass_noise_the_world_used_and_its_own_setting_is_the_replays(noisy_captures,
+                                                                                              capsys):
+    """ogcd's states carry the compass deviation, so what is left of a reading's error is the emulated
+    compass's white noise (3.5 deg): the grid of compass_residual_std_deg must rank it first (one step)."""
+    path = str(noisy_captures[0])
+    lo, hi, n = 2.0, 5.0, 7
+    step = (hi - lo) / (n - 1)
+    rc = main(["-q", "tune", path, "--mode", "ogcd", "--vary", f"compass_residual_std_deg={lo}:{hi}:{n}",
+               "--workers", "1", "--json", "--no-progress", "--top", str(n)])
+    out = json.loads(capsys.readouterr().out)
+    assert rc == 0 and out["mode"] == "ogcd" and out["settings"] == n and out["failed"] == []
+    ranking = out["ranking"]
+    assert len(ranking) == n and [r["cost"] for r in ranking] == sorted(r["cost"] for r in ranking)
+    best = out["best"]["compass_residual_std_deg"]
+    assert abs(best - COMPASS_NOISE_DEG) <= step, [(r["setting"], r["cost"]) for r in ranking]
+    # the config's own setting (compass_residual_std_deg 1.0) is the replay's own ogcd filter, tick by tick
+    stream = decode_capture(path, default_config(), mode="ogcd", keep_records=True)
+    mean_a, mean_b = _nis_means_of(stream.records)
+    assert out["current"]["nis_a"]["mean"] == pytest.approx(mean_a, rel=1e-9)
+    assert out["current"]["nis_b"]["mean"] == pytest.approx(mean_b, rel=1e-9)
+    base = stepper_for(stream.config, "ogcd", [NoiseConfig()], stream.startup)
+    assert isinstance(base, FilterStepper)  # block states: one single filter per setting
+    compared = 0
+    for inputs, rec in zip(stream.ticks, stream.records, strict=True):
+        codes = base.step(inputs)
+        if codes is None:
+            continue
+        for key, code, nis in (("A", codes[0][0], base.last_nis_a[0]), ("B", codes[1][0], base.last_nis_b[0])):
+            assert UPDATE_CODES[code] == rec["updates"][key]
+            if rec["nis"][key] is None:
+                assert math.isnan(nis)
+            else:
+                assert nis == pytest.approx(rec["nis"][key], rel=1e-12), (inputs.index, key)
+                compared += 1
+    assert compared > 1000
+
+
+@pytest.mark.parametrize("mode", ["oga", "bogus"])
+def test_tune_mode_mistakes_are_one_line_and_exit_2(capsys, tmp_path, mode):
+    (tmp_path / "a.pcapng").write_bytes(b"")  # never opened: the mistake is found while parsing
+    with pytest.raises(SystemExit) as exc:
+        main(["tune", str(tmp_path / "a.pcapng"), "--mode", mode, "--vary", "gyro_arw_rad_per_rtsec=0.001:0.002"])
+    assert exc.value.code == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1, err
+    assert f"argument --mode: invalid choice: '{mode}' (choose from 'og', 'ogc', 'ogcd')" in err[0]

@@ -4,8 +4,9 @@ A :class:`TuneTask` is the capture's path, the config (plain dicts), the mode an
 the settings (dicts NAME -> value over the config's ``[filter] noise``; the first
 is ``{}``, the config's own). :func:`run_tune_task` replays the capture once
 (:func:`~firmware_bridge.tuning.streams.decode_capture`), then steps the settings
-in chunks of :data:`CHUNK` through one :class:`BatchedIKF` each, with the bridge's
-semantics (:mod:`~firmware_bridge.tuning.stepper`), and returns the running sums of
+in chunks of :data:`CHUNK` with the bridge's semantics (:mod:`~firmware_bridge.tuning.stepper`):
+through one :class:`BatchedIKF` each when the mode's state layout is the nine states,
+else through one :class:`IndirectKalmanFilter` per setting (``stepper_for``), and returns the running sums of
 :class:`~firmware_bridge.tuning.consistency.InnovationStats` as plain lists.
 :func:`rank` scores the settings over all captures and sorts them by cost.
 
@@ -23,12 +24,12 @@ from firmware_bridge.cluster.montecarlo import config_from_plain
 from firmware_bridge.estimation.noise import NoiseConfig
 from firmware_bridge.runtime.assembly import filter_config_from
 from firmware_bridge.tuning.consistency import InnovationStats, score
-from firmware_bridge.tuning.stepper import BatchedStepper, batched_filters
+from firmware_bridge.tuning.stepper import stepper_for
 from firmware_bridge.tuning.streams import decode_capture
 
 __all__ = ["TuneTask", "run_tune_task", "rank", "tune_label", "CHUNK"]
 
-#: settings stepped together in one BatchedIKF (its arrays: ~2 kB per setting)
+#: settings stepped together in one BatchedIKF (its arrays: ~2 kB per setting), or one chunk of single filters
 CHUNK = 2048
 
 
@@ -56,13 +57,12 @@ def run_tune_task(task: TuneTask) -> dict[str, Any]:
     for start in range(0, len(task.settings), CHUNK):
         chunk = task.settings[start:start + CHUNK]
         noises = [NoiseConfig(**{**base, **s}) for s in chunk]
-        filters = batched_filters(scfg, task.mode, noises, stream.startup)
-        stepper = BatchedStepper(filters)
+        stepper = stepper_for(scfg, task.mode, noises, stream.startup)
         stats = InnovationStats(len(chunk))
         for inputs in stream.ticks:
             codes = stepper.step(inputs)
             if codes is not None:
-                stats.add(codes[0], codes[1], filters.last_nis_a, filters.last_nis_b, filters.last_innovation_b)
+                stats.add(codes[0], codes[1], stepper.last_nis_a, stepper.last_nis_b, stepper.last_innovation_b)
         fused = stepper.fused
         parts.append(stats.to_plain())
     merged: dict[str, Any] = {k: [v for p in parts for v in p[k]] for k in parts[0] if k != "lags"}
