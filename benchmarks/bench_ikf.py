@@ -1,12 +1,13 @@
 """Benchmark of the IKF step against FilterPy, and of the batched filter.
 
 ``bench_ikf_step`` runs, in one process and on the same input stream, the
-project's step (nav + predict + update A + update B + feedbacks, mode ogc) and
-the same model through FilterPy's ``KalmanFilter`` (F, Q, H, R and the update-A
+project's step (nav + predict + update A + update B + feedbacks, mode ogc with its nine states:
+``unlearnt_deviation = "dwell"``) and the same model through FilterPy's ``KalmanFilter`` (F, Q, H, R and the update-A
 cross-covariance M set per step from ``estimation.model``, then the same
 feedback), checks that both give the same pose, calibration and covariance
 (1e-12, covariance normalised by its diagonal) and reports microseconds per
-step. ``bench_batched`` reports filter-steps per second of ``BatchedIKF``.
+step, and the default ogc's (the compass deviation as six consider states: 15) against it in the same
+run. ``bench_batched`` reports filter-steps per second of ``BatchedIKF``.
 
 FilterPy is a test extra, imported only here; when it is missing the FilterPy
 figures are None and ``note`` says so.
@@ -65,6 +66,7 @@ class _FilterPyIKF:
         self.kf.x = np.zeros((9, 1))
         self._m2 = config.deviation_second_moments()
         self._dwell = model.HeadingDwell(math.radians(config.noise.compass_decorrelation_deg))
+        self._odo_rate = 0.0  # the previous step's odometry yaw rate (update A's timing term, model.py)
 
     def _feedback(self) -> None:
         d = self.kf.x[:, 0]
@@ -88,7 +90,8 @@ class _FilterPyIKF:
         kf.predict()
         # update A (correlated noise: FilterPy's M = cov(x, v))
         h = model.h_update_a(inc).reshape(1, 9)
-        r = model.r_update_a(inc, noise)
+        rate_change, self._odo_rate = inc.dtheta_odo_rad / dt_s - self._odo_rate, inc.dtheta_odo_rad / dt_s
+        r = model.r_update_a(inc, noise, rate_change)
         m = np.zeros((9, 1))
         m[[0, 1, 2, 6], 0] = model.cross_covariance_a(inc, noise)
         z = model.z_update_a(inc)
@@ -98,7 +101,7 @@ class _FilterPyIKF:
             self._feedback()
         else:  # a rejected update A: the heading follows the gyro over the interval (as the project does)
             self.nav.theta_rad -= z
-            kf.P[2, 2] += noise.gyro_arw_rad_per_rtsec ** 2 * dt_s
+            kf.P[2, 2] += noise.gyro_arw_rad_per_rtsec ** 2 * dt_s + model.delay_var_a(noise, rate_change)
         # update B (ogc's compass noise: the deviation it does not estimate, held while the heading is held)
         h2 = model.h_update_b().reshape(1, 9)
         y = wrap_pi(self.nav.theta_rad - compass_rad)
@@ -125,7 +128,8 @@ def bench_ikf_step(n_steps: int = 4000, repeats: int = 3) -> dict[str, float | N
         raise ValueError("n_steps must be >= 10")
     if repeats < 1:
         raise ValueError("repeats must be >= 1")
-    cfg = FilterConfig(mode="ogc")
+    cfg = FilterConfig(mode="ogc", unlearnt_deviation="dwell")
+    consider = FilterConfig(mode="ogc")
     inputs = _inputs(n_steps)
 
     def timed(make, call) -> tuple[float, object]:
@@ -140,17 +144,20 @@ def bench_ikf_step(n_steps: int = 4000, repeats: int = 3) -> dict[str, float | N
         have_filterpy = True
     except ImportError:
         have_filterpy = False
-    project_us = project_step_us = filterpy_us = float("inf")
+    project_us = project_step_us = filterpy_us = consider_us = float("inf")
     ours = theirs = None
     for _ in range(repeats):
         us, ours = timed(lambda: IndirectKalmanFilter(cfg), lambda f, a: f.advance(*a))
         project_us = min(project_us, us)
         us, _f = timed(lambda: IndirectKalmanFilter(cfg), lambda f, a: f.step(*a))
         project_step_us = min(project_step_us, us)
+        us, _f = timed(lambda: IndirectKalmanFilter(consider), lambda f, a: f.advance(*a))
+        consider_us = min(consider_us, us)
         if have_filterpy:
             us, theirs = timed(lambda: _FilterPyIKF(cfg), lambda f, a: f.step(*a))
             filterpy_us = min(filterpy_us, us)
     out: dict[str, float | None | str] = {"project_us": project_us, "project_step_with_result_us": project_step_us,
+                                          "consider_us": consider_us, "consider_ratio": consider_us / project_us,
                                           "filterpy_us": None, "ratio": None, "max_diff": None, "note": ""}
     if not have_filterpy:
         out["note"] = "filterpy is not installed (pip install -e '.[test]'): FilterPy figures skipped"
@@ -168,14 +175,14 @@ def bench_ikf_step(n_steps: int = 4000, repeats: int = 3) -> dict[str, float | N
 
 
 def bench_batched(ns=(1, 10, 100, 1000), n_steps: int = 200, repeats: int = 3) -> list[dict[str, float]]:
-    """Filter-steps per second of BatchedIKF (mode ogc, every update applied) for each N.
+    """Filter-steps per second of BatchedIKF (the nine-state ogc, every update applied) for each N.
 
     Each N runs ``repeats`` times from a fresh filter and reports the fastest run (as timeit does:
     the other processes of a shared machine only ever slow a run down).
     """
     if repeats < 1:
         raise ValueError("repeats must be >= 1")
-    cfg = FilterConfig(mode="ogc")
+    cfg = FilterConfig(mode="ogc", unlearnt_deviation="dwell")  # the nine-state ogc (the batched filter's)
     inputs = _inputs(n_steps)
     results = []
     for n in ns:
@@ -201,6 +208,8 @@ def main(argv: list[str] | None = None) -> int:
     r = bench_ikf_step(args.steps)
     print(f"project IKF step (predict + A + B + feedback): {r['project_us']:.1f} us"
           f"  (with StepResult: {r['project_step_with_result_us']:.1f} us)")
+    print(f"the default ogc (deviation as consider states, 15 states): {r['consider_us']:.1f} us, "
+          f"{r['consider_ratio']:.2f}x the nine-state step")
     if r["filterpy_us"] is None:
         print(r["note"])
     else:

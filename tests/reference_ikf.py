@@ -44,16 +44,24 @@ tracked as a matrix through the channels' updates; not taken from accel_update.p
 Where the note leaves a choice open, the reference takes the one the package
 documents (model.py, ikf.py), each re-written here:
 
-* H1 is evaluated at the best estimate of the *true* increments: the rotation from
-  the gyro, ``w = dpsi`` (zero at standstill, both encoders exactly 0: "H has only
-  -dt"), the distance from odometry, ``sR* = dS + w B/2``, ``sL* = dS - w B/2``
-  (the note writes H1 with the corrected measured ``dS_R, dS_L``; see the report
-  of tests/test_ikf_filter.py's comparison with that literal form);
+* H1 is evaluated at the corrected measured increments, as the note writes it: the
+  rotation from odometry, ``w = dth_O`` (zero at standstill, both encoders exactly 0:
+  "H has only -dt"), ``sR* = dS + w B/2 = dS_R``, ``sL* = dS - w B/2 = dS_L`` (model.py
+  says why not the gyro's rotation: the slip and the gyro's noise are in z1);
+* R1 carries the two increments' relative timing (the note has none): a gyro
+  increment ``tau`` late misses ``tau (w(t1) - w(t0))``, with ``tau`` what is left after
+  the feed's compensation (std ``sigma_tau``) and ``w(t1) - w(t0)`` taken as this step's
+  mean odometry rate less the previous step's (zero before the first step): R1 plus
+  ``(sigma_tau (w_k - w_k-1))^2``; not a noise input of the prediction, so not in C; a
+  rejected update A's heading variance grows by it too (model.py);
 * no gyro increment: theta_G follows odometry, and mode "gyro" falls back to the
   odometry heading;
 * a rejected update A: the heading follows the gyro over the interval (theta -= y)
   and its variance grows by the gyro increment's;
-* the compass (ogc): one reading's variance var_C is the module's residual noise plus the
+* the compass in ogc (``unlearnt_deviation = "consider"``, the default): ogcd's six states and update B,
+  carried as Schmidt's consider states: the gain's rows of the six are zero, so their estimates stay at
+  the prior and, through the Joseph form, their own covariance as the prediction left it;
+* the compass in the dwell ogc (``unlearnt_deviation = "dwell"``): one reading's variance var_C is the module's residual noise plus the
   deviation ogc does not estimate and the rotation since the module's sample
   (``_ogc_compass_var``, from docs/compass-deviation.md's model of the reading, not
   from model.py); R2 = var_C max(1, 2 tau / dt) with tau the correlation time, or the
@@ -106,8 +114,13 @@ class ReferenceIKF:
         x, y, theta = pose
         self.nav = SimpleNamespace(x_m=x, y_m=y, theta_rad=theta, theta_gyro_rad=theta, eps_r=0.0, eps_l=0.0,
                                    b_m=0.0, eps_g=0.0, bias_g_rad_s=0.0)
-        # mode ogcd: six more states after the nine, the compass's (a, B, C, D, E, tau), truth - estimate
-        self.block = config.mode == "ogcd"
+        # mode ogcd: six more states after the nine, the compass's (a, B, C, D, E, tau), truth - estimate;
+        # mode ogc (unlearnt_deviation "consider"): the same six carried as Schmidt's consider states, K's rows zero
+        # (ogca: after the accelerometer's states, below)
+        unlearnt = config.mode in ("ogc", "ogca") and getattr(config, "unlearnt_deviation", "consider") == "consider"
+        self.block = config.mode == "ogcd" or (unlearnt and config.mode == "ogc")
+        self.consider = unlearnt
+        self.dev0 = N  # where the six start
         self.n = n = N + 6 if self.block else N
         p = np.zeros((n, n))
         p[0, 0] = p[1, 1] = noise.initial_position_std_m ** 2
@@ -151,6 +164,17 @@ class ReferenceIKF:
                 p[N + 4, N + 4] = noise.accel_slip_std ** 2
                 self.c = np.zeros(5)
                 self.q_block = np.append(self.q_block, 0.0)
+            if self.consider:  # ogca: the compass's six last, consider states (their estimates: the prior's)
+                period = noise.compass_update_period_s
+                self.dev0 = n
+                self.dev_c = np.array([0.0, *config.compass_deviation_prior_rad, period / 2])
+                self.n = n = n + 6
+                p = np.pad(p, ((0, 6), (0, 6)))
+                p[self.dev0:, self.dev0:] = np.diag([config.compass_offset_error_std_rad ** 2,
+                                                     *(s * s for s in config.compass_deviation_prior_std_rad),
+                                                     period ** 2 / 12])
+                rw = noise.compass_deviation_rw_std_rad_per_rtsec ** 2
+                self.q_block = np.append(self.q_block, [rw] * 5 + [noise.compass_lag_rw_std_s_per_rtsec ** 2])
         self.P = p
         self.x = np.zeros(n)
         self.state = "ok"
@@ -163,6 +187,7 @@ class ReferenceIKF:
         self.dwell_fine = lim / 9.0  # the time at each heading, in bins a ninth of the decorrelation angle
         self.dwell_bins = [0.0] * (max(9, math.ceil(2 * math.pi / self.dwell_fine - 1e-9)) if lim > 0 else 1)
         self.rotation = 0.0  # this step's rotation (the gyro's, else odometry's): the reading is older than the tick
+        self.odo_rate = 0.0  # the previous step's odometry rate dth_O/dt (update A's timing term)
 
     # -- one step of the main system, and its linearisation --------------------------------------
     def _propagate(self, dt: float, d_left: float, d_right: float, dpsi_meas: float | None):
@@ -215,12 +240,19 @@ class ReferenceIKF:
         for row, rate in zip(PARAMS, noise.parameter_rw_var_per_s()):
             Q[row, row] += rate * dt
 
-        # update A's measurement z1 = dth_O - dpsi, its H at the best estimate of the true increments
-        w = 0.0 if sr == 0.0 and sl == 0.0 else dpsi
+        # update A's measurement z1 = dth_O - dpsi, its H at the odometry's increments (no noise of z1 in H)
+        w = 0.0 if sr == 0.0 and sl == 0.0 else dth_o
         sr_t, sl_t = ds + w * b / 2.0, ds - w * b / 2.0
         H1 = (sr_t * _e(3) - sl_t * _e(4)) / b + (sr_t - sl_t) / b ** 2 * _e(5) - (w * _e(7) + dt * _e(8))
         g = n_dth_o - n_dpsi
-        upd_a = {"z": dth_o - dpsi, "H": H1, "R": float(g @ V @ g), "C": G @ V @ g}
+        # the two increments' relative timing: the gyro's covers the interval tau_r late, so it misses
+        # tau_r (w(t1) - w(t0)), w(t1) - w(t0) taken as this step's mean odometry rate less the previous one's;
+        # no input of the prediction (not in V, G or C)
+        rate = dth_o / dt
+        change = rate - self.odo_rate
+        self.odo_rate = rate
+        timing = (noise.gyro_lag_std_s * change) ** 2
+        upd_a = {"z": dth_o - dpsi, "H": H1, "R": float(g @ V @ g) + timing, "C": G @ V @ g, "timing": timing}
         self.step_c.V = V
         return F, Q, upd_a
 
@@ -237,6 +269,8 @@ class ReferenceIKF:
         C = np.zeros((n, 1)) if C is None else C.reshape(n, 1)
         H = H.reshape(1, n)
         K = (self.P @ H.T + C) / S
+        if self.consider:  # Schmidt-Kalman: the consider states keep their estimate; P by the Joseph form below
+            K[self.dev0:self.dev0 + 6, :] = 0.0
         self.x = self.x + K[:, 0] * y
         I_KH = np.eye(n) - K @ H
         self.P = I_KH @ self.P @ I_KH.T + K @ K.T * R - I_KH @ C @ K.T - K @ C.T @ I_KH.T
@@ -254,8 +288,10 @@ class ReferenceIKF:
         n.theta_gyro_rad -= x[6]
         n.eps_g += x[7]
         n.bias_g_rad_s += x[8]
-        if self.block or self.accel:
+        if self.block:
             self.c = self.c + x[N:]
+        elif self.accel:  # ogca's consider states (the last six) keep their estimate: their x is dropped
+            self.c = self.c + x[N:self.dev0 if self.consider else self.n]
         self.x = np.zeros(self.n)
 
     # -- the step ------------------------------------------------------------------------------------
@@ -297,7 +333,7 @@ class ReferenceIKF:
                 else:
                     out["A"] = "rejected"
                     self.nav.theta_rad -= y  # follow the gyro over a rejected interval
-                    self.P[2, 2] += cfg.noise.gyro_arw_rad_per_rtsec ** 2 * dt
+                    self.P[2, 2] += cfg.noise.gyro_arw_rad_per_rtsec ** 2 * dt + a["timing"]
         if cfg.mode in ("ogc", "ogcd", "ogca"):
             if compass is None:
                 out["B"] = "skipped"
@@ -307,7 +343,11 @@ class ReferenceIKF:
                 age = 0.0 if read_t is None else t - read_t
                 out["B"] = self._compass(t, dt, compass, o, age)
         if self.accel:
+            if self.consider:  # C's steps (the held model's too) take the six as estimated; then put back
+                carried = self.P[self.dev0:, self.dev0:].copy()
             out.update(self._update_c(acc))
+            if self.consider:
+                self.P[self.dev0:, self.dev0:] = carried
         return out
 
     # -- update C (oga, ogca), from docs/update-c.md ---------------------------------------------------
@@ -595,7 +635,8 @@ class ReferenceIKF:
         R2 = sigma_r^2 max(1, 2 tau_r / dt); the gate's raw variance sigma_r^2. Returns (z, H, R, raw).
         """
         cfg, noise = self.cfg, self.cfg.noise
-        a, k, tau = self.c[0], self.c[1:5], self.c[5]
+        c = self.dev_c if self.dev0 != N else self.c
+        a, k, tau = c[0], c[1:5], c[5]
         w = self.rotation / dt
         theta_c = self.nav.theta_rad - w * (age + tau)
 
@@ -623,9 +664,10 @@ class ReferenceIKF:
             f_c = -_phi(psi)
         H = np.zeros(self.n)
         H[2] = 1.0 + dh(psi)
-        H[N] = -rho
-        H[N + 1:N + 5] = -f_c
-        H[N + 5] = w * (1.0 + dh(psi))
+        d0 = self.dev0
+        H[d0] = -rho
+        H[d0 + 1:d0 + 5] = -f_c
+        H[d0 + 5] = w * (1.0 + dh(psi))
         raw = math.radians(noise.compass_residual_std_deg) ** 2
         R = raw * max(1.0, 2.0 * noise.compass_residual_correlation_time_s / dt)
         return _wrap(f - compass), H, R, raw
@@ -643,7 +685,7 @@ class ReferenceIKF:
     def _compass(self, t, dt, compass, o, age):
         cfg, noise = self.cfg, self.cfg.noise
         sigma = math.radians(noise.compass_std_deg)
-        if self.block:
+        if self.block or self.consider:
             z, H, R, var = self._ogcd_row(dt, compass, o, age)
         else:
             H = _e(2, self.n)

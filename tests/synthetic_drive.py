@@ -89,21 +89,26 @@ def simulate_runs(n_runs: int, *, seed: int, dt_s: float = 0.1, laps: int = 2, p
     phase = rng.uniform(-math.pi, math.pi, n_runs)
     b_true = B_NOMINAL_M + b_m
 
-    # true wheel travel: straight sides, or the rotation in place with the *true* wheelbase
+    # the wheels' rotation: straight sides, or the rotation in place with the *true* wheelbase; the encoders
+    # count it (times their scale). The noise is slip (as emulators.world and the filter's encoder noise
+    # model it): the ground travel of each wheel is its rotation plus N(0, var * |rotation|), which moves and
+    # turns the robot, so the gyro senses it and the encoders do not
     s_r = dist[None, :] + rot[None, :] * b_true[:, None] / 2.0
     s_l = dist[None, :] - rot[None, :] * b_true[:, None] / 2.0
-    dtheta = np.broadcast_to(rot, (n_runs, n_steps))
+    n_r = rng.standard_normal((n_runs, n_steps)) * np.sqrt(encoder_var_m2_per_m * np.abs(s_r))
+    n_l = rng.standard_normal((n_runs, n_steps)) * np.sqrt(encoder_var_m2_per_m * np.abs(s_l))
+    g_r, g_l = s_r + n_r, s_l + n_l
+    dtheta = (g_r - g_l) / b_true[:, None]
+    dist_true = (g_r + g_l) / 2.0
     theta = np.concatenate([np.zeros((n_runs, 1)), np.cumsum(dtheta, axis=1)], axis=1)
-    # straight segments have no rotation, turns no translation: exact integration
-    dx = dist[None, :] * np.cos(theta[:, :-1])
-    dy = dist[None, :] * np.sin(theta[:, :-1])
+    mid = theta[:, :-1] + dtheta / 2.0  # midpoint: the slip's turns are small
+    dx = dist_true * np.cos(mid)
+    dy = dist_true * np.sin(mid)
     x = np.concatenate([np.zeros((n_runs, 1)), np.cumsum(dx, axis=1)], axis=1)
     y = np.concatenate([np.zeros((n_runs, 1)), np.cumsum(dy, axis=1)], axis=1)
 
-    n_r = rng.standard_normal((n_runs, n_steps)) * np.sqrt(encoder_var_m2_per_m * np.abs(s_r))
-    n_l = rng.standard_normal((n_runs, n_steps)) * np.sqrt(encoder_var_m2_per_m * np.abs(s_l))
-    d_right = (1.0 + eps_r[:, None]) * s_r + n_r
-    d_left = (1.0 + eps_l[:, None]) * s_l + n_l
+    d_right = (1.0 + eps_r[:, None]) * s_r
+    d_left = (1.0 + eps_l[:, None]) * s_l
     n_g = rng.standard_normal((n_runs, n_steps)) * gyro_arw_rad_per_rtsec * math.sqrt(dt_s)
     dpsi = (1.0 + eps_g[:, None]) * dtheta + bias[:, None] * dt_s + n_g
     th_end = theta[:, 1:]

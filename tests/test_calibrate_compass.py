@@ -115,8 +115,8 @@ def test_summary_names_the_worst_run():
 @pytest.mark.slow
 def test_the_papers_robot_ends_where_the_papers_did_for_odometry(tmp_path):
     """The paper: odometry 43.6 cm off, estimate - truth (24.4, -36.1) cm; og 15.1 cm, (8.7, -12.4) cm.
-    Seed 1 (README): odometry and og each within a factor 1.5 of the paper's and in its direction (og: 16.3 cm
-    on seed 1, 14.3 cm the median of seeds 1-10, 11.1-17.0 cm; docs/paper-experiment.md)."""
+    Seed 1 (README): odometry and og each within a factor 1.5 of the paper's and in its direction (og: 16.9 cm
+    on seed 1, 14.8 cm the median of seeds 1-10, 10.4-16.9 cm; docs/paper-experiment.md)."""
     png = tmp_path / "paper.png"
     r = _cli("simulate", "--errors", "paper", "--plot", str(png), "--json", "--modes", "odometry,og")
     assert r.returncode == 0, r.stderr

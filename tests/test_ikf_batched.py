@@ -32,7 +32,7 @@ def _compare(batched: BatchedIKF, singles, k: int) -> None:
 @pytest.mark.parametrize("n, mode, steps", [(1, "ogc", 1200), (10, "ogc", 800), (10, "og", 500),
                                             (10, "gyro", 500), (10, "odometry", 300), (100, "ogc", 400)])
 def test_batched_equals_single_filters(n, mode, steps):
-    cfg = FilterConfig(mode=mode)
+    cfg = FilterConfig(mode=mode, unlearnt_deviation="dwell")
     cal = Calibration(eps_r=0.001, eps_r_var=1e-6, eps_l=-0.001, eps_l_var=1e-6, b_m=0.002, b_var_m2=1e-5,
                       eps_g=0.002, eps_g_var=1e-5, bias_g_rad_s=0.001, bias_g_var_rad2_s2=1e-6)
     streams = [random_inputs(seed, steps) for seed in range(n)]
@@ -56,7 +56,7 @@ def test_batched_equals_single_filters(n, mode, steps):
 def test_batched_rejects_bad_arguments():
     with pytest.raises(ValueError):
         BatchedIKF(0, FilterConfig())
-    b = BatchedIKF(3, FilterConfig())
+    b = BatchedIKF(3, FilterConfig(unlearnt_deviation="dwell"))
     with pytest.raises(ValueError):
         b.step(0.0, [0, 0, 0], [0, 0, 0])
     with pytest.raises(ValueError):
@@ -89,7 +89,7 @@ def test_batched_equals_single_filters_every_gyro_present(mode):
     n, steps = 12, 700
     streams = [random_inputs(100 + seed, steps, p_gyro_missing=0.0) for seed in range(n)]
     assert all(r[4] is not None for s in streams for r in s)
-    _, seen = _run_against_singles(n, FilterConfig(mode=mode), streams, steps)
+    _, seen = _run_against_singles(n, FilterConfig(mode=mode, unlearnt_deviation="dwell"), streams, steps)
     assert any(a == "rejected" for a, _ in seen)
     if mode == "ogc":
         assert any(b == "reset" for _, b in seen)
@@ -108,13 +108,13 @@ def test_batched_switches_between_all_gyro_and_mixed_steps():
             for s in streams:
                 t, dt, dl, dr, _, c = s[k]
                 s[k] = (t, dt, dl, dr, None, c)
-    _, seen = _run_against_singles(n, FilterConfig(mode="ogc"), streams, steps, check_every=10)
+    _, seen = _run_against_singles(n, FilterConfig(mode="ogc", unlearnt_deviation="dwell"), streams, steps, check_every=10)
     assert ("skipped", "applied") in seen and ("applied", "applied") in seen
 
 
 def test_batched_covariance_views_are_symmetric_copies():
     n = 5
-    b = BatchedIKF(n, FilterConfig(mode="ogc"))
+    b = BatchedIKF(n, FilterConfig(mode="ogc", unlearnt_deviation="dwell"))
     streams = [random_inputs(seed, 60) for seed in range(n)]
     for k in range(60):
         rows = [s[k] for s in streams]

@@ -122,7 +122,10 @@ def test_feedback_resets_error_mean_but_keeps_covariance():
 def test_compass_innovation_is_wrapped(heading_deg):
     """Bearings 359.9 and 0.1 deg (theta_C = wrap(offset - bearing)) straddle the wrap: 0.2 deg apart."""
     theta0 = math.radians(heading_deg)
-    f = IndirectKalmanFilter(FilterConfig(mode="ogc"), pose=(0.0, 0.0, theta0))
+    # the offset configured, not captured: the bearing 0 means heading theta0 (ogc's deviation model, as ogcd's,
+    # reads a captured offset as the start bearing meaning heading 0 at the start heading; deviation.py)
+    f = IndirectKalmanFilter(FilterConfig(mode="ogc", compass_offset_captured=False, compass_offset_deg=heading_deg),
+                             pose=(0.0, 0.0, theta0))
     offset = theta0  # map alignment such that bearing 0 <-> the start heading
     for k, bearing_deg in enumerate([359.9, 0.1] * 20):
         theta_c = wrap_pi(offset - math.radians(bearing_deg))
@@ -330,7 +333,7 @@ def test_benchmark_project_and_filterpy_agree():
     bench = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(bench)
     r = bench.bench_ikf_step(60)
-    assert r["max_diff"] < 1e-12 and r["filterpy_us"] > 0 and r["ratio"] > 0
+    assert r["max_diff"] < 1e-12 and r["filterpy_us"] > 0 and r["ratio"] > 0 and r["consider_ratio"] > 0
     rows = bench.bench_batched((1, 4), 5)
     assert [row["n"] for row in rows] == [1, 4] and all(row["steps_per_s"] > 0 for row in rows)
 

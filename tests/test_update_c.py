@@ -14,6 +14,7 @@ from reference_ikf import ReferenceIKF
 from synthetic_drive import random_inputs
 
 from firmware_bridge.estimation import accel_update as au
+from firmware_bridge.estimation import deviation
 from firmware_bridge.estimation.batched import BatchedIKF
 from firmware_bridge.estimation.ikf import FilterConfig, IndirectKalmanFilter
 from firmware_bridge.estimation.nav import KIND_ODOMETRY, KIND_ODOMETRY_NO_GYRO, NavState, propagate
@@ -87,19 +88,27 @@ def test_update_c_equals_the_dense_reference(mode, lever, slip):
     fast = IndirectKalmanFilter(cfg, pose=(0.5, -1.0, 3.0))
     ref = ReferenceIKF(cfg, pose=(0.5, -1.0, 3.0))
     seen = set()
-    for inputs, acc in _with_accelerometer(2, 1200, lever):
+    # the held model on seed 2's stream meets an exact tie after update A's timing term (docs/compass-deviation.md):
+    # at tick 19 two candidates' odds are equal (1.5e65 each), w1 = 0.5 to the last digits, and each
+    # implementation's rounding takes its own side of "more likely than not"; seed 3 has no tie
+    for inputs, acc in _with_accelerometer(3 if slip == "held" else 2, 1200, lever):
         res = fast.step(*inputs, accel=acc)
         outcome = ref.step(*inputs, acc=acc)
         assert dict(res.updates) == outcome
         seen.update(outcome.items())
-        assert fast.P.shape == ref.P.shape == ((31, 31) if slip == "held" else (14, 14) if slip else (13, 13))
+        n = (31 if slip == "held" else 14 if slip else 13) + (6 if mode == "ogca" else 0)  # ogca: the deviation's
+        assert fast.P.shape == ref.P.shape == (n, n)
         # the held model's candidates have sigmas of 0.35 %, and conditioning on them divides by their
-        # variances: the two implementations' rounding then reaches 4e-12 of the sigmas (not growing)
-        assert _normalised_cov_diff(fast.P, ref.P) < (1e-11 if slip == "held" else 1e-12)
+        # variances: the two implementations' rounding then reaches 4e-12 of the sigmas (not growing); without
+        # it the rounding peaks at 1.06e-12 (ticks 600-800 of 1200, 3e-13 after; the stateless ogca at the
+        # same ticks 9.6e-13, so not the slip state's), hence 2e-12
+        assert _normalised_cov_diff(fast.P, ref.P) < (1e-11 if slip == "held" else 2e-12)
         for name in ("x_m", "y_m", "theta_rad", "theta_gyro_rad", "eps_r", "eps_l", "b_m", "eps_g",
                      "bias_g_rad_s"):
             assert getattr(fast.nav, name) == pytest.approx(getattr(ref.nav, name), abs=1e-12, rel=0)
-        np.testing.assert_allclose(fast.extra, ref.c, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(fast.extra[:len(ref.c)], ref.c, rtol=0, atol=1e-12)
+        if mode == "ogca":  # the consider states: their estimates stay the prior's
+            assert np.array_equal(fast.extra[len(ref.c):], ref.dev_c)
     for name in ("C", "C_lat"):
         assert {(name, o) for o in ("applied", "rejected", "skipped", "reset")} <= seen, seen
     if slip == "held":  # both decisions of the bank exercised (the stream's slips are episodes)
@@ -223,26 +232,33 @@ def test_without_an_accelerometer_the_modes_are_their_base_modes(mode, base):
     nine states evolve exactly as in the mode without C."""
     with_c = IndirectKalmanFilter(FilterConfig(mode=mode))
     without = IndirectKalmanFilter(FilterConfig(mode=base))
+    accel = with_c.layout.columns(au.BLOCK_NAME)
+    rest = [i for i in range(with_c.layout.n_states) if not accel.start <= i < accel.stop]  # ogca: + the deviation's
+    assert len(rest) == without.layout.n_states
     for inputs in random_inputs(4, 600):
         r1, r2 = with_c.step(*inputs, accel=None), without.step(*inputs)
         assert r1.updates["C"] == r1.updates["C_lat"] == "skipped"
         assert {k: r1.updates[k] for k in ("A", "B")} == dict(r2.updates)
-        np.testing.assert_allclose(with_c.P[:9, :9], without.P, rtol=0, atol=1e-15)
-        assert not with_c.P[:9, 9:].any()
+        np.testing.assert_allclose(with_c.P[np.ix_(rest, rest)], without.P, rtol=0, atol=1e-15)
+        assert not with_c.P[np.ix_(rest, range(accel.start, accel.stop))].any()
         assert (r1.x_m, r1.y_m, r1.theta_rad) == pytest.approx((r2.x_m, r2.y_m, r2.theta_rad), abs=1e-15)
 
 
 def test_the_layout_records_and_the_batched_filter():
     f = IndirectKalmanFilter(FilterConfig(mode="ogca"))
-    assert f.layout.n_states == 13 and f.layout.state_names() == au.STATES
+    # the accelerometer's four, then the compass deviation carried as consider states (not reported)
+    assert f.layout.n_states == 19 and f.layout.state_names() == au.STATES + deviation.STATES
+    assert f.layout.consider_columns() == tuple(range(13, 19))
+    assert IndirectKalmanFilter(FilterConfig(mode="ogca", unlearnt_deviation="dwell")).layout.n_states == 13
     assert f.update_names == ("A", "B", "C", "C_lat")
     res = f.step(0.1, 0.1, 0.02, 0.02, 0.0, None, accel=_accel(0.0, 0.1, (0.0, 0.0), (0.0, 0.0)))
     assert set(res.updates) == set(res.nis) == {"A", "B", "C", "C_lat"}
     assert set(res.extra) == set(au.STATES) and set(res.extra_sigma) == set(au.STATES)
     assert IndirectKalmanFilter(FilterConfig(mode="ogc")).update_names == ("A", "B")
-    for mode in ("oga", "ogca"):
+    for mode in ("oga", "ogca", "ogc"):
         with pytest.raises(ValueError, match=f"mode {mode!r} adds state"):
             BatchedIKF(4, FilterConfig(mode=mode))
+    assert BatchedIKF(4, FilterConfig(mode="ogc", unlearnt_deviation="dwell")).n == 4  # the nine-state ogc
     with pytest.raises(ValueError, match="accel_lever_arm_m"):
         FilterConfig(mode="ogca", accel_lever_arm_m=(0.1, math.nan))
 

@@ -54,7 +54,8 @@ residual variance, the update period, the dwell's window and its cap, each filte
 histogram, the bump lever arm, the initial covariance), so one batch steps N noise settings
 over one sensor stream (tuning). The readings' bearings and read times (``compass_bearing_deg``,
 ``compass_t_s``) are what the bridge gives the single filter: ogc's compass noise needs them.
-Mode ``ogcd`` (block states) is the single filter's only: the constructor refuses it.
+Modes with block states (``ogcd``, the consider-state ``ogc``, ``oga``, ``ogca``) are the single filter's
+only: the constructor refuses them; ``unlearnt_deviation = "dwell"`` is the nine-state ogc it covers.
 With one setting for all they stay scalars (the Monte Carlo path, unchanged).
 
 The bridge's entry point is :meth:`BatchedIKF.step_accounted`, as for the single filter:
@@ -77,7 +78,7 @@ from firmware_bridge.angles import wrap_pi
 
 from . import model
 from .calibration import Calibration
-from .ikf import MODE_BLOCKS, FilterConfig, initial_covariance
+from .ikf import FilterConfig, initial_covariance, layout_for
 from .model import PARAM_ROWS
 from .noise import NoiseConfig
 from .state import PARAMETER_STATES, ErrorState
@@ -147,9 +148,9 @@ class BatchedIKF:
                  noise: NoiseConfig | Sequence[NoiseConfig] | None = None) -> None:
         if n < 1:
             raise ValueError(f"n must be >= 1, got {n}")
-        if config.mode in MODE_BLOCKS:
+        if layout_for(config).extended:
             raise ValueError(f"the batched filter covers the nine-state modes; mode {config.mode!r} adds state "
-                             "blocks (use IndirectKalmanFilter)")
+                             "blocks (use IndirectKalmanFilter; unlearnt_deviation='dwell' is the nine-state ogc)")
         noises = _noises(noise, config, n)
         if noises is None:  # one setting for all: scalars, as before
             if isinstance(noise, NoiseConfig) and noise != config.noise:
@@ -197,6 +198,7 @@ class BatchedIKF:
         self._gv = np.empty((2, 3, n))
         self._q3 = np.empty((2, 3, 3, n))
         self.compass_state = np.zeros(n, dtype=np.int8)
+        self._odo_rate = np.zeros(n)  # the odometry's corrected mean yaw rate of the previous step (update A's R1)
         self._reject_since = np.full(n, math.nan)
         self._consistent_n = np.zeros(n, dtype=np.int64)
         self._last_innovation = np.full(n, math.nan)
@@ -212,6 +214,7 @@ class BatchedIKF:
             self._q_param = np.array(nz.parameter_rw_var_per_s())
             self._arw_var: float | np.ndarray = nz.gyro_arw_rad_per_rtsec ** 2
             self._k_e: float | np.ndarray = nz.encoder_var_m2_per_m
+            self._lag_std: float | np.ndarray = nz.gyro_lag_std_s
             self._compass_var: float | np.ndarray = nz.compass_var_rad2
             self._compass_tau_s: float | np.ndarray = nz.compass_correlation_time_s
             self._lever_m: float | np.ndarray = nz.bump_lever_arm_m
@@ -228,6 +231,7 @@ class BatchedIKF:
             self._q_param = np.array([nz.parameter_rw_var_per_s() for nz in noises], dtype=float).T.copy()
             self._arw_var = col(lambda nz: nz.gyro_arw_rad_per_rtsec ** 2)
             self._k_e = col(lambda nz: nz.encoder_var_m2_per_m)
+            self._lag_std = col(lambda nz: nz.gyro_lag_std_s)
             self._compass_var = col(lambda nz: nz.compass_var_rad2)
             self._compass_tau_s = col(lambda nz: nz.compass_correlation_time_s)
             self._lever_m = col(lambda nz: nz.bump_lever_arm_m)
@@ -524,6 +528,9 @@ class BatchedIKF:
         else:
             dpsi = np.zeros(n)
         dth = np.where(gyro_heading, dpsi, dth_o) if heading_from_gyro else dth_o
+        odo_rate = dth_o / dt_s
+        rate_change = odo_rate - self._odo_rate  # update A's timing term (model.delay_var_a)
+        self._odo_rate = odo_rate
         a = 0.5 * dth
         a += self.theta_rad
         cs = self._cs
@@ -574,14 +581,14 @@ class BatchedIKF:
         if cfg.update_a_on:
             if not all_gyro:
                 code_a[:] = np.where(gyro, _APPLIED, _SKIPPED)
-            # model.h_update_a_entries: H1 in columns (3, 4, 5, 7, 8) at sR* = dS + dpsi*B/2, sL* = dS - dpsi*B/2
-            d_over_b = ds / bb
-            half_psi = 0.5 * dpsi
+            # model.h_update_a_entries: H1 in columns (3, 4, 5, 7, 8) at the odometry's increments
+            # (sR/B, -sL/B, dth_O/B, -dth_O, -dt): no noise of z1 in H1
             h = self._h
-            np.add(d_over_b, half_psi, out=h[0])
-            np.subtract(half_psi, d_over_b, out=h[1])
-            np.divide(dpsi, bb, out=h[2])
-            np.negative(dpsi, out=h[3])
+            np.divide(sr, bb, out=h[0])
+            np.divide(sl, bb, out=h[1])
+            np.negative(h[1], out=h[1])
+            np.divide(dth_o, bb, out=h[2])
+            np.negative(dth_o, out=h[3])
             h[4] = -dt_s
             if not (vr.all() or vl.all()):  # some wheel increment is zero: any standstill?
                 still = (sr == 0.0) & (sl == 0.0)  # standstill: H1 = [0, ..., 0, -dt]
@@ -593,6 +600,9 @@ class BatchedIKF:
             s = np.einsum("cn,cn->n", u[4:], h)
             s += (vr + vl) / (bb * bb)  # R1 (model.r_update_a)
             s += vg_step
+            v_delay = rate_change * self._lag_std
+            v_delay *= v_delay
+            s += v_delay
             # u = P H^T + C: rows (0, 1, 2, 6) of the state/measurement noise correlation (model.py)
             wr = vr / bb
             wl = vl / bb
@@ -617,7 +627,7 @@ class BatchedIKF:
                 c1, dx = self._gain(u, s, y, accept)
                 if rejected.any():  # follow the gyro over a rejected interval (see IndirectKalmanFilter)
                     self.theta_rad -= np.where(rejected, y, 0.0)
-                    v_rejected = np.where(rejected, vg_step, 0.0)
+                    v_rejected = np.where(rejected, vg_step + v_delay, 0.0)
             self._feedback(dx)
             downdates.append(c1)
         # ---- update B ----

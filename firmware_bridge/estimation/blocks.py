@@ -24,7 +24,14 @@ added the same way as the compass deviation (``deviation.py``) was:
   the diagonal, as the five calibration parameters have);
 * H: a measurement that involves a block writes its columns through
   :meth:`StateLayout.columns` (update B of ``ogcd`` writes the deviation's;
-  update A and the base H rows have zeros there).
+  update A and the base H rows have zeros there);
+* ``consider``: a block the filter carries without estimating it (Schmidt's
+  consider states): every update leaves its estimates at the prior and its own
+  covariance as the prediction made it, and updates only its cross-covariance
+  with the estimated states (the gain's rows of the block are zero; the Joseph
+  form then keeps P positive semi-definite). ``ogc`` carries the compass
+  deviation so: its readings are weighted for the deviation's uncertainty and
+  for its correlation across headings and over time, which it does not learn.
 
 :class:`StateLayout` puts the blocks of a mode after the base and answers
 indices by name. A layout with no blocks is exactly the nine-state filter
@@ -65,6 +72,8 @@ class StateBlock:
     rw_var_per_s: tuple[float, ...]
     coupling: Coupling | None = None
     description: str = ""
+    #: carried, not estimated (the module docstring): the gain's rows of the block are zero
+    consider: bool = False
 
     def __post_init__(self) -> None:
         n = len(self.states)
@@ -139,6 +148,11 @@ class StateLayout:
     def state_names(self) -> tuple[str, ...]:
         """The names of the block states, in state order (after the base nine)."""
         return tuple(s for b in self.blocks for s in b.states)
+
+    def consider_columns(self) -> tuple[int, ...]:
+        """The indices of the consider blocks' states (empty when every block is estimated)."""
+        return tuple(i for b in self.blocks if b.consider
+                     for i in range(self._offsets[b.name], self._offsets[b.name] + b.size))
 
     def random_walk_rows(self) -> tuple[int, ...]:
         """Rows with a random walk: the five calibration parameters, then every block state."""

@@ -157,16 +157,17 @@ def noise_variance(second_moments: tuple[float, ...], psi_rad: float, psi0_rad: 
     return var
 
 
-def deviation_block(prior_mean: tuple[float, ...], prior_std: tuple[float, ...], rw_std_per_rtsec: tuple[float, ...]
-                    ) -> StateBlock:
-    """The ``compass`` block: six random walks (a, B, C, D, E in rad, tau in s), no coupling into the base rows."""
+def deviation_block(prior_mean: tuple[float, ...], prior_std: tuple[float, ...], rw_std_per_rtsec: tuple[float, ...],
+                    *, consider: bool = False) -> StateBlock:
+    """The ``compass`` block: six random walks (a, B, C, D, E in rad, tau in s), no coupling into the base rows;
+    ``consider``: carried, not estimated (``ogc``; blocks.py)."""
     n = len(STATES)
     if len(prior_mean) != n or len(prior_std) != n or len(rw_std_per_rtsec) != n:
         raise ValueError("the compass block needs six prior means, sigmas and random walks (a, B, C, D, E, tau)")
     return StateBlock(BLOCK_NAME, STATES, tuple(float(v) for v in prior_mean),
                       tuple(float(s) * float(s) for s in prior_std), tuple(float(w) * float(w) for w in rw_std_per_rtsec),
                       description="compass offset error a, deviation B sin psi + C cos psi + D sin 2psi "
-                                  "+ E cos 2psi (rad), reading latency tau (s)")
+                                  "+ E cos 2psi (rad), reading latency tau (s)", consider=consider)
 
 
 def from_emulator(amp_deg: float, phase_deg: float, amp2_deg: float = 0.0, phase2_deg: float = 0.0, *,

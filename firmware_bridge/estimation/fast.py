@@ -46,7 +46,7 @@ from .state import N_STATES
 if TYPE_CHECKING:
     from .blocks import StateLayout
 
-__all__ = ["Propagator", "scalar_update", "scalar_update_numpy"]
+__all__ = ["Propagator", "scalar_update", "scalar_update_consider", "scalar_update_numpy"]
 
 _N_NOISE = 3
 
@@ -136,6 +136,21 @@ def scalar_update(p: np.ndarray, u: np.ndarray, s: float, innovation: float) -> 
     if compiled.AVAILABLE:
         return compiled.scalar_update_kernel(p, u, s, innovation)
     return scalar_update_numpy(p, u, s, innovation)
+
+
+def scalar_update_consider(p: np.ndarray, u: np.ndarray, s: float, innovation: float, consider: np.ndarray
+                           ) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`scalar_update` with the gain's rows ``consider`` zero (Schmidt's consider states, blocks.py).
+
+    With ``k_c = 0`` the Joseph form ``P - (k u^T + u k^T) + s k k^T`` leaves ``P[c, c]`` as it was, updates
+    ``P[x, c]`` by ``-k_x u_c^T`` as the full update would, and the estimate of the consider states stays.
+    """
+    k = u / s
+    k[consider] = 0.0
+    t = np.multiply.outer(k, u - (0.5 * s) * k)
+    tt = t + t.T
+    np.subtract(p, tt, out=tt)
+    return tt, k * innovation
 
 
 def scalar_update_numpy(p: np.ndarray, u: np.ndarray, s: float, innovation: float

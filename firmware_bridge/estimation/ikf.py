@@ -28,15 +28,20 @@ are a ValueError (a caller bug, not sensor data).
 Modes: ``odometry`` (main system only, covariance still propagated),
 ``gyro`` (Borenstein's gyrodometry baseline: heading increments from the
 calibrated gyro, distance from odometry, nothing learnt), ``og`` (update A),
-``ogc`` (updates A and B), ``ogcd`` (updates A and B with the compass deviation
+``ogc`` (updates A and B; the compass deviation carried as consider states, not estimated: the
+``compass_deviation`` block with ``consider`` set, blocks.py; ``unlearnt_deviation = "dwell"`` is the nine-state
+ogc of the last round, which weights each reading by the time spent at its heading instead, model.py),
+``ogcd`` (updates A and B with the compass deviation
 as four more states, ``deviation.py``: the nine states plus the
 ``compass_deviation`` block of ``blocks.py``; update B then uses the deviation
 model, the reading's age and the residual compass noise instead of the
-correlation-inflated accuracy). The first four are the nine-state filter whose
-arithmetic :mod:`.fast` and :mod:`.compiled` serve; ``ogcd`` runs the same code on
-15 states (both kernels take any size). ``oga`` (A and C) and ``ogca`` (A, B and C) add
+correlation-inflated accuracy). odometry, gyro, og and the dwell ogc are the nine-state filter whose
+arithmetic :mod:`.fast` and :mod:`.compiled` serve; ``ogcd`` and ``ogc`` run the same code on
+15 states (both kernels take any size; ogc with the block's gain rows zero,
+:func:`.fast.scalar_update_consider`). ``oga`` (A and C) and ``ogca`` (A, B and C) add
 the ``accel`` block (``accel_update.py``: the accelerometer's velocity and bias per axis,
-13 states) and update C from the tick's accelerometer increment.
+13 states) and update C from the tick's accelerometer increment; ogca carries the deviation
+block after it, as ogc does.
 
 Compass gate (never latches)::
 
@@ -69,7 +74,7 @@ from firmware_bridge.fast_init import fast_init
 from . import accel_update, compiled, deviation, model, unobserved
 from .blocks import StateBlock, StateLayout
 from .calibration import Calibration
-from .fast import Propagator, scalar_update
+from .fast import Propagator, scalar_update, scalar_update_consider
 from .nav import KIND_GYRO_HEADING, KIND_ODOMETRY, KIND_ODOMETRY_NO_GYRO, NavState, propagate
 from .noise import NoiseConfig
 from .state import N_STATES, PARAMETER_STATES
@@ -82,6 +87,10 @@ MODES = ("odometry", "gyro", "og", "ogc", "ogcd", "oga", "ogca")
 MODE_BLOCKS: dict[str, tuple[str, ...]] = {"ogcd": (deviation.BLOCK_NAME,),
                                            # update C (accel_update.py): the accelerometer's velocity and bias
                                            "oga": (accel_update.BLOCK_NAME,), "ogca": (accel_update.BLOCK_NAME,)}
+#: how ogc and ogca (update B without learning the deviation) allow for the compass deviation: "consider"
+#: (ogcd's deviation block carried as consider states, blocks.py) or "dwell" (no block; the reading's noise
+#: inflated by the time spent at its heading, model.py: the last round's ogc)
+UNLEARNT_DEVIATION = ("consider", "dwell")
 #: prior sigmas of the deviation coefficients B, C, D, E (deg) when neither config nor a calibration file
 #: gives them: the emulated CMPS03's one-cycle deviation has amplitude U(0, 3) deg at a uniform phase, so
 #: B = amp cos(phase) has an RMS of sqrt(E[amp^2] / 2) = 1.22 deg; D, E (soft iron): a guess
@@ -118,10 +127,14 @@ class FilterConfig:
     accel_lever_arm_m: tuple[float, float] = (0.0, 0.0)
     #: a channel of C rejected without a break this long restarts (the gate never latches; accel_update.py)
     accel_reset_after_s: float = 1.0
+    #: ogc's and ogca's compass deviation (UNLEARNT_DEVIATION): consider states, or the dwell rule
+    unlearnt_deviation: str = "consider"
 
     def __post_init__(self) -> None:
         if self.mode not in MODES:
             raise ValueError(f"mode must be one of {MODES}, got {self.mode!r}")
+        if self.unlearnt_deviation not in UNLEARNT_DEVIATION:
+            raise ValueError(f"unlearnt_deviation must be one of {UNLEARNT_DEVIATION}, got {self.unlearnt_deviation!r}")
         if not self.wheelbase_nominal_m > 0:
             raise ValueError(f"wheelbase_nominal_m must be > 0, got {self.wheelbase_nominal_m}")
         for name in ("gate_a_chi2", "gate_b_chi2", "gate_c_chi2", "compass_fail_after_s", "accel_reset_after_s"):
@@ -156,12 +169,20 @@ class FilterConfig:
     def update_c_on(self) -> bool:
         return self.mode in ("oga", "ogca")
 
+    @property
+    def block_names(self) -> tuple[str, ...]:
+        """The state blocks this config's mode adds to the nine (MODE_BLOCKS; ogc's consider block)."""
+        blocks = MODE_BLOCKS.get(self.mode, ())
+        if self.mode in ("ogc", "ogca") and self.unlearnt_deviation == "consider":
+            return (*blocks, deviation.BLOCK_NAME)  # ogca: after the accelerometer's (accel_update.py)
+        return blocks
+
 
 def layout_for(config: FilterConfig, calibration: Calibration | None = None) -> StateLayout:
     """The state layout of ``config.mode``: the nine states plus the mode's blocks, each block's prior
     from the calibration file when it has the block's values, else from the config."""
     blocks: list[StateBlock] = []
-    for name in MODE_BLOCKS.get(config.mode, ()):
+    for name in config.block_names:
         if name == deviation.BLOCK_NAME:
             mean, std = config.compass_deviation_prior_rad, config.compass_deviation_prior_std_rad
             if calibration is not None and calibration.deviation is not None and calibration.deviation_var is not None:
@@ -175,7 +196,7 @@ def layout_for(config: FilterConfig, calibration: Calibration | None = None) -> 
             rw = noise.compass_deviation_rw_std_rad_per_rtsec
             blocks.append(deviation.deviation_block(
                 (0.0, *mean, 0.5 * period), (config.compass_offset_error_std_rad, *std, period / math.sqrt(12.0)),
-                (rw, rw, rw, rw, rw, noise.compass_lag_rw_std_s_per_rtsec)))
+                (rw, rw, rw, rw, rw, noise.compass_lag_rw_std_s_per_rtsec), consider=config.mode != "ogcd"))
         elif name == accel_update.BLOCK_NAME:
             blocks.append(accel_update.accel_block(config.noise))
     return StateLayout.of(blocks)
@@ -263,6 +284,9 @@ class IndirectKalmanFilter:
         self._prop = Propagator(config.noise.parameter_rw_var_per_s(), layout=self.layout if extended else None)
         self._deviation = (self.layout.columns(deviation.BLOCK_NAME) if self.layout.has(deviation.BLOCK_NAME)
                            else None)
+        #: the consider states' indices (ogc: the deviation block), None when every state is estimated
+        consider = self.layout.consider_columns()
+        self._consider = np.array(consider, dtype=np.intp) if consider else None
         self._theta_ref = theta  # the start heading: where an "auto" compass offset was captured
         self._dwell = model.HeadingDwell(math.radians(config.noise.compass_decorrelation_deg))  # ogc
         self._deviation_m2 = config.deviation_second_moments()
@@ -280,6 +304,7 @@ class IndirectKalmanFilter:
         #: the newest update B's signed innovation (rad; NaN when B was off or skipped): tune's whiteness
         self.last_innovation_b_rad = math.nan
         self._last_rates = (0.0, 0.0)  # (speed m/s, yaw rate rad/s) of the newest increment (gap bounds)
+        self._odo_rate_rad_s = 0.0  # the odometry's corrected mean yaw rate of the previous step (update A's R1)
         self._rejected_run = unobserved.RejectionRun()  # rejected updates A since the last applied one
         #: update C (oga, ogca): its gate and bookkeeping (accel_update.py); its outcome of the newest step
         self._c = (accel_update.UpdateC(self.layout, config.noise, config.gate_c_chi2, config.accel_lever_arm_m,
@@ -301,6 +326,12 @@ class IndirectKalmanFilter:
         nav.bias_g_rad_s += d[8]
         if len(d) > N_STATES:  # block states: truth - estimate residuals, added (blocks.py)
             self.extra += dx[N_STATES:]
+
+    def _scalar_update(self, u: np.ndarray, s: float, y: float) -> tuple[np.ndarray, np.ndarray]:
+        """Update A's or B's Joseph-form scalar update; with consider states their gain rows are zero."""
+        if self._consider is None:
+            return scalar_update(self.P, u, s, y)
+        return scalar_update_consider(self.P, u, s, y, self._consider)
 
     # -- the step ------------------------------------------------------------------------------
     def advance(self, t_s: float, dt_s: float, d_left_m: float, d_right_m: float,
@@ -335,6 +366,8 @@ class IndirectKalmanFilter:
                                         self.layout.coupling_values(inc))
         upd_a = upd_b = "off"
         nis_a = nis_b = None
+        rate = inc.dtheta_odo_rad / dt_s
+        rate_change, self._odo_rate_rad_s = rate - self._odo_rate_rad_s, rate  # update A's timing term (model.py)
         if self._a_on:
             if dpsi_rad is None:
                 upd_a = "skipped"
@@ -356,11 +389,11 @@ class IndirectKalmanFilter:
                     u = self.P.dot(h)
                     hph = float(h.dot(u))
                     u += np.array(c + (0.0, 0.0))[_C_ORDER]
-                s = hph + model.r_update_a(inc, noise)
+                s = hph + model.r_update_a(inc, noise, rate_change)
                 y = inc.dtheta_odo_rad - inc.dpsi_rad
                 nis_a = y * y / s
                 if nis_a <= cfg.gate_a_chi2:
-                    self.P, dx = scalar_update(self.P, u, s, y)
+                    self.P, dx = self._scalar_update(u, s, y)
                     self._feedback(dx)
                     upd_a = "applied"
                     self.counts["A_applied"] += 1
@@ -373,7 +406,7 @@ class IndirectKalmanFilter:
                     self.last_rejected_a_rad = y
                     self.last_rejected_a_s = s
                     self.nav.theta_rad -= y
-                    self.P[2, 2] += noise.gyro_arw_rad_per_rtsec ** 2 * dt_s
+                    self.P[2, 2] += noise.gyro_arw_rad_per_rtsec ** 2 * dt_s + model.delay_var_a(noise, rate_change)
         self.last_innovation_b_rad = math.nan
         if self._b_on:
             if compass_heading_rad is None:
@@ -387,7 +420,15 @@ class IndirectKalmanFilter:
                                                     self._deviation_row(t_s, dt_s, inc, compass_heading_rad,
                                                                         compass_bearing_deg, compass_t_s))
         if self._c is not None:  # update C, and the velocity carried to the interval's end (accel_update.py)
+            carried = None if self._consider is None else self.P[np.ix_(self._consider, self._consider)]
             upd_c, nis_c, self.P, dx = self._c.update(self.P, self.extra, inc, accel, g_entries, variances)
+            if carried is not None:
+                # ogca's consider states (the deviation, in no row of C): C's steps took them as estimated; their
+                # estimate and own covariance are put back (for its scalar updates that is Schmidt's exactly)
+                self.P = self.P.copy()
+                self.P[np.ix_(self._consider, self._consider)] = carried
+                dx = dx.copy()
+                dx[self._consider] = 0.0
             self._feedback(dx)
             self.last_c = (upd_c, nis_c)  # "C" (along the track) and "C_lat" (across it)
         return upd_a, upd_b, nis_a, nis_b
@@ -444,7 +485,7 @@ class IndirectKalmanFilter:
             nis = y * y / (hph + raw_var)
         self.last_innovation_b_rad = y
         if nis <= cfg.gate_b_chi2:
-            self.P, dx = scalar_update(self.P, u, s, y)
+            self.P, dx = self._scalar_update(u, s, y)
             self._feedback(dx)
             self.compass_state = "ok"
             self._reject_since_s = math.nan
@@ -593,7 +634,7 @@ class IndirectKalmanFilter:
         n = self.nav
         d = np.diag(self.P)
         dev = dev_var = None
-        if self._deviation is not None:
+        if self._deviation is not None and self._consider is None:  # ogcd's learnt deviation (not ogc's prior)
             cols = self._deviation
             dev = tuple(self.extra[cols.start - N_STATES + 1:cols.start - N_STATES + 5].tolist())  # B..E
             dev_var = tuple(float(v) for v in d[cols][1:5])
@@ -614,7 +655,10 @@ class IndirectKalmanFilter:
         if self.layout.extended:
             names = self.layout.state_names()
             values = self.extra.tolist()
+            carried = self.layout.consider_columns()  # not estimates: not reported
             for k, name in enumerate(names):
+                if N_STATES + k in carried:
+                    continue
                 v = rows[N_STATES + k][N_STATES + k]
                 extra[name] = values[k]
                 extra_sigma[name] = math.sqrt(abs(v)) if math.isfinite(v) else math.nan

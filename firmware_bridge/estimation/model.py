@@ -39,19 +39,45 @@ respect to each noise (for a wheel, F's column 3/4 divided by s_i).
 
 Measurement A (odometry vs gyro, same interval)::
 
-    z1 = dth_O - dpsi,  H1 = [0, 0, 0, sR/B, -sL/B, (sR-sL)/B^2, 0, -dpsi, -dt]
-    R1 = k_e*(|sR| + |sL|)/B^2 + arw^2*dt
+    z1 = dth_O - dpsi,  H1 = [0, 0, 0, sR/B, -sL/B, (sR-sL)/B^2, 0, -dth_O, -dt]
+    R1 = k_e*(|sR| + |sL|)/B^2 + arw^2*dt + (sigma_tau * (w_k - w_(k-1)))^2,   w_k = dth_O,k / dt_k
 
-H1 is evaluated at the best estimate of the *true* wheel increments, not at the
-noisy measured ones: ``sR* = dS + dpsi*B/2``, ``sL* = dS - dpsi*B/2`` (mean
-distance from odometry, rotation from the gyro). At the noise-free truth they
-are the same (dpsi = (sR - sL)/B). With the measured ones the slip noise
-``(n_R - n_L)`` would sit both in z1 and in H1's wheelbase entry
-``(sR - sL)/B^2``, E[h5 * z1] = var(n_R - n_L)/B^3 > 0, and every straight metre
-would push b_hat (and, through the turn correlation, eps_G_hat) in one
-direction: an errors-in-variables bias measured at ~7 mm of wheelbase over two
-laps. ``dS`` is uncorrelated with ``n_R - n_L`` for equal wheel travel, and the
-gyro noise is ten times smaller than the slip noise.
+The last term of R1 is the two increments' relative timing. The gyro's rotation
+reaches the bridge late (the CRS03's output filter, the ADC's result age); the
+gyro feed integrates each sample at its read time minus their mean (24.5 ms,
+runtime/feeds.py), and what that leaves, ``tau`` (mean about 0, std ``sigma_tau``,
+``NoiseConfig.gyro_lag_std_s``), makes the gyro increment cover ``[t0 - tau, t1 -
+tau]`` of the odometry's ``[t0, t1]``: it misses ``tau * (w(t1) - w(t0))``, nothing
+at a constant rate, most at a turn's start and end, where the rate changes by 10
+deg/s per 0.1 s tick (the controller's 100 deg/s^2). ``w(t1) - w(t0)`` is taken
+from the odometry's mean rates of this step and the one before (causal; over a ramp
+of several ticks the same). The mean of the lag belongs in the feed, not in R1:
+with the feed at 17.9 ms the emulated chain's gyro lagged by 6.3 ms, a
+deterministic error of one sign at every turn's start and the other at its end,
+which as noise in R1 cancels over a turn only where the gain is the same at both
+ends: the gyro bias learnt from the turns carried the difference with the sign of
+the turns (mean pulls -1.2 sigma on umbmark-cw, +0.7 on umbmark-ccw, normalized RMS
+1.5-1.8; taken out of z1 from the consecutive mean rates, half a tick late, a pull
+of its own was left: tests/test_update_a_timing.py). The term is no input of the
+prediction (the odometry's pose does not see it; in theta_G the lag telescopes to
+``tau * w``, bounded), so it adds nothing to C below, and ``H1 C = 0`` still holds.
+
+H1 is evaluated at the odometry's own (corrected) increments ``sR, sL``, and its
+gyro-scale entry at the odometry's rotation ``dth_O = (sR - sL)/B``, not at the gyro's
+``dpsi``: the noise of z1 must not sit in H1 (errors in variables). The wheel noise
+is slip, a difference between what the wheels rolled (the encoders count it
+exactly, to a tick) and how the robot moved; the gyro senses the motion, slip
+included, plus its own noise. So z1 = dth_O - dpsi carries the slip and the gyro's
+noise with a minus sign, and a rotation taken from the gyro carries them with a plus
+sign: E[h z1] = -(var(slip rotation) + var(gyro increment)) / B in the wheelbase
+column, and the same in the gyro scale's. On a straight leg the true rotation is
+the steering's few tenths of a degree per second, of the order of that noise, so
+every metre pushed b_hat - B eps_G_hat down: 7 mm of wheelbase, the wrong way,
+over the 20 s first leg of a UMBmark square (umbmark-ccw, seed 403; with the
+odometry's rotation 0.5 mm; the turn that followed was rejected by update A's gate
+for a second and left 1.6 deg of heading error). The odometry's rotation carries
+neither noise (the tick quantisation aside), and at the noise-free truth both are
+the same.
 
 The same wheel and gyro noises of this step drive the prediction (through G)
 and sit in z1, so the state and the measurement noise are correlated::
@@ -90,7 +116,8 @@ from .state import N_STATES, PARAMETER_STATES
 
 __all__ = ["F_PATTERN", "G_PATTERN", "PARAM_ROWS", "transition_entries", "noise_entries",
            "noise_variances", "transition_matrix", "noise_matrix", "process_noise",
-           "h_update_a", "h_update_a_entries", "cross_covariance_a", "z_update_a", "r_update_a", "h_update_b", "r_update_b",
+           "h_update_a", "h_update_a_entries", "cross_covariance_a", "z_update_a", "r_update_a", "delay_var_a",
+           "h_update_b", "r_update_b",
            "compass_inflation", "ogc_compass_var", "HeadingDwell"]
 
 #: (row, col) of F's non-identity entries, per kind, in the order transition_entries returns them
@@ -184,7 +211,8 @@ def process_noise(inc: Increments, noise: NoiseConfig) -> np.ndarray:
 
 
 def h_update_a_entries(inc: Increments) -> tuple[float, float, float, float, float]:
-    """H1's entries in columns (3, 4, 5, 7, 8), at sR* = dS + dpsi*B/2, sL* = dS - dpsi*B/2.
+    """H1's entries in columns (3, 4, 5, 7, 8), at the odometry's corrected increments (module docstring):
+    ``sR/B, -sL/B, dth_O/B, -dth_O, -dt`` with ``dth_O = (sR - sL)/B``.
 
     Standstill (both encoders report exactly zero): the true rotation is zero, so
     H1 = [0, ..., 0, -dt]: the gyro output is bias (plus noise) and observes it directly.
@@ -192,9 +220,8 @@ def h_update_a_entries(inc: Increments) -> tuple[float, float, float, float, flo
     if inc.ds_r_m == 0.0 and inc.ds_l_m == 0.0:
         return (0.0, 0.0, 0.0, 0.0, -inc.dt_s)
     b = inc.wheelbase_m
-    d_over_b = inc.ds_m / b
-    half_psi = 0.5 * inc.dpsi_rad
-    return (d_over_b + half_psi, -(d_over_b - half_psi), inc.dpsi_rad / b, -inc.dpsi_rad, -inc.dt_s)
+    dth = inc.dtheta_odo_rad
+    return (inc.ds_r_m / b, -inc.ds_l_m / b, dth / b, -dth, -inc.dt_s)
 
 
 def h_update_a(inc: Increments) -> np.ndarray:
@@ -226,11 +253,19 @@ def z_update_a(inc: Increments) -> float:
     return inc.dtheta_odo_rad - inc.dpsi_rad
 
 
-def r_update_a(inc: Increments, noise: NoiseConfig) -> float:
-    """R1: odometry rotation increment noise plus gyro increment noise (rad^2)."""
+def delay_var_a(noise: NoiseConfig, rate_change_rad_s: float) -> float:
+    """The relative timing's part of R1 (rad^2): ``(sigma_tau * (w_k - w_(k-1)))^2`` (module docstring)."""
+    d = noise.gyro_lag_std_s * rate_change_rad_s
+    return d * d
+
+
+def r_update_a(inc: Increments, noise: NoiseConfig, rate_change_rad_s: float = 0.0) -> float:
+    """R1: odometry rotation increment noise plus gyro increment noise plus the relative timing's
+    (rad^2); ``rate_change_rad_s`` is ``w_k - w_(k-1)``, the odometry's mean yaw rate of this step less
+    the previous step's (module docstring)."""
     b = inc.wheelbase_m
     return (noise.encoder_var_m2_per_m * (abs(inc.ds_r_m) + abs(inc.ds_l_m)) / (b * b)
-            + noise.gyro_arw_rad_per_rtsec ** 2 * inc.dt_s)
+            + noise.gyro_arw_rad_per_rtsec ** 2 * inc.dt_s + delay_var_a(noise, rate_change_rad_s))
 
 
 def h_update_b() -> np.ndarray:

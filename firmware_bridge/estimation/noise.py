@@ -3,8 +3,10 @@
 Where the numbers come from (``/shared/protocols`` notes, seed paper Table 1):
 
 * Gyro (CRS03): no noise figure is documented (a stated gap). The documented
-  assumption is the ADXRS150 class, white rate noise 0.05 (deg/s)/sqrt(Hz),
-  i.e. an angle random walk of 0.05 deg/sqrt(s) = 8.73e-4 rad/sqrt(s).
+  assumption is the ADXRS150 class, white rate noise of one-sided density 0.05
+  (deg/s)/sqrt(Hz), i.e. an angle random walk of 0.05/sqrt(2) = 0.0354 deg/sqrt(s)
+  = 6.17e-4 rad/sqrt(s) (the integral of white noise of one-sided density N grows
+  by N^2/2 a second; it was taken as 0.05 deg/sqrt(s), twice the variance).
 * Compass (CMPS03): accuracy about 3-4 deg, resolution 0.1 deg. The accuracy is
   dominated by slowly varying deviation (hard/soft iron, tilt), not white noise,
   so the filter treats it as correlated: each reading's variance is inflated by
@@ -73,8 +75,21 @@ __all__ = ["NoiseConfig"]
 class NoiseConfig:
     # -- encoders: variance of each wheel's increment per metre it rolled
     encoder_var_m2_per_m: float = 1.0e-6
-    # -- gyro: angle random walk (std of the integrated angle after 1 s of integration)
-    gyro_arw_rad_per_rtsec: float = math.radians(0.05)
+    # -- gyro: angle random walk (std of the integrated angle after 1 s of integration). The emulated
+    #    CRS03's white rate noise has a one-sided density of 0.05 (deg/s)/sqrt(Hz) (emulators/crs03.py),
+    #    whose integral grows by N^2/2 per second: 0.05/sqrt(2) = 0.0354 deg/sqrt(s) (tests/test_tune.py's
+    #    truth; measured through the bridge's chain at standstill, 0.1 s increments: 0.032-0.034). It was
+    #    0.05 (the density taken for the walk): twice the variance, which made ogcd's heading and position
+    #    conservative (docs/compass-deviation.md)
+    gyro_arw_rad_per_rtsec: float = math.radians(0.05 / math.sqrt(2.0))
+    # -- gyro vs odometry timing: what is left of the gyro increment's lag behind the odometry's after
+    #    runtime/feeds.py's compensation (24.5 ms: the CRS03's documented response read as second order, 22.5
+    #    ms, and the ADS1115's mean result age, 2 ms): update A's R1 carries (gyro_lag_std_s * (w_k - w_(k-1)))^2
+    #    (model.py). Measured on the emulated chain (z1 regressed on the
+    #    true change of rate over each tick, tests/test_update_a_timing.py): means of seeds 401-405 -0.2 to
+    #    -0.9 ms on four routes (-0.7 ms on the rectangle without errors), per seed -1.3 to +0.7 ms, RMS
+    #    0.5-1.0 ms: 1 ms. Before the feed took 24.5 ms it took 17.9 ms, and the lag left was 6.0-6.7 ms
+    gyro_lag_std_s: float = 0.001
     # -- compass: total std of one reading (accuracy 3-4 deg) and the time over which
     #    its error stays correlated; each reading's variance is inflated by
     #    2*tau/dt so that tau seconds of readings carry the information of one

@@ -97,7 +97,8 @@ def filter_config_from(cfg: BridgeConfig, mode: str) -> FilterConfig:
                         compass_offset_deg=0.0 if isinstance(offset, str) else float(offset),
                         # update C (oga, ogca; estimation/accel_update.py): its gate, where the sensor sits
                         gate_c_chi2=cfg.filter.gate_c_chi2, accel_reset_after_s=cfg.filter.accel_reset_after_s,
-                        accel_lever_arm_m=(cfg.accel.lever_arm_m[0], cfg.accel.lever_arm_m[1]))
+                        accel_lever_arm_m=(cfg.accel.lever_arm_m[0], cfg.accel.lever_arm_m[1]),
+                        unlearnt_deviation=cfg.filter.unlearnt_deviation)
 
 
 def build_filters(cfg: BridgeConfig, modes: list[str], calibration: Calibration | None = None

@@ -15,17 +15,25 @@ degraded (without update A or B) instead of dying; each may carry a
 the raw value of every sample, so a sensor that repeats itself is not fused.
 
 Gyro timing. A gyro sample read at ``t_read`` describes the body's rotation some
-time earlier: the CRS03's output low-pass (10 Hz, -3 dB; as a first-order filter,
-which is how ``emulators/crs03.py`` models it, its group delay at the rates a
-robot turns is ``1/(2 pi 10 Hz)`` = 15.9 ms) plus the age of the ADC result (the
+time earlier: the CRS03's output low-pass plus the age of the ADC result (the
 ADS1115 in continuous mode at 250 SPS, read asynchronously: on average half a
-conversion, 2 ms). :class:`GyroFeed` integrates each sample at
-``t_read - delay_s`` so that update A compares the gyro and the encoders over the
-same physical interval. Measured on the emulated stack (``simulate``, seeds 1-3):
-the gyro integral best matched the encoder rotation when shifted 24 ms earlier
-(the 17.9 ms above plus ~5 ms of the emulator's 200 Hz zero-order hold); with
-no shift, z1's RMS over a run was 1.5x its best value (7.9e-4 vs 5.2e-4 rad),
-the excess at every turn start and stop.
+conversion, 2 ms). The CRS03-02's only response figure is "10 Hz (-3 dB, -90 deg)"
+(shared/protocols/adc-and-gyro.md 2.4): -90 deg at the -3 dB point is a second-order
+response (a first-order one has -45 deg there), as a Butterworth (zeta = 1/sqrt 2)
+a group delay at the rates a robot turns of ``2 zeta / (2 pi 10 Hz)`` = 22.5 ms.
+:class:`GyroFeed` integrates each sample at ``t_read - delay_s`` so that update A
+compares the gyro and the encoders over the same physical interval.
+
+It was 17.9 ms (the filter read as first order, 15.9 ms): on the emulated stack the
+gyro increment then lagged the odometry's by 6.3 ms (z1 regressed on the true
+change of yaw rate over each tick, seeds 401-405 on four routes, 6.0-6.7 ms;
+``emulators/crs03.py`` is first order, and its 200 Hz stepping adds 5 ms: the mean
+rate over the last step, held over the next), a deterministic error at every turn's
+start and end that pulled the gyro bias learnt from the turns with their sign
+(``estimation/model.py``). With 24.5 ms what the emulated stack's lag leaves is -0.2
+to -0.9 ms by route, per seed within -1.3 to +0.7 ms (update A's R1 carries it:
+``NoiseConfig.gyro_lag_std_s``). The
+part's reading and the emulator's chain give the same figure by different routes.
 """
 
 from __future__ import annotations
@@ -43,8 +51,8 @@ from firmware_bridge.fast_init import fast_init
 __all__ = ["OdometryIncrement", "EncoderFeed", "GyroFeed", "CompassFeed", "CRS03_GROUP_DELAY_S",
            "DEFAULT_GYRO_DELAY_S"]
 
-#: group delay of the CRS03's 10 Hz first-order output filter, 1 / (2 pi f_c)
-CRS03_GROUP_DELAY_S = 1.0 / (2.0 * math.pi * 10.0)
+#: group delay of the CRS03's output filter, "10 Hz (-3 dB, -90 deg)": second order (Butterworth), 2 zeta / omega_n
+CRS03_GROUP_DELAY_S = math.sqrt(2.0) / (2.0 * math.pi * 10.0)
 #: mean age of an ADS1115 continuous-mode result read at a random phase (half of 1/250 SPS)
 ADS1115_250SPS_MEAN_AGE_S = 0.5 / 250.0
 #: time from the body's rotation to the sample's read time, for the default gyro chain
