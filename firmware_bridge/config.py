@@ -169,7 +169,7 @@ class FilterSection:
     # (estimation/deviation.py); a calibration file with learnt coefficients overrides them
     compass_deviation_deg: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0, 0.0],
                                                metadata=_opt(_four_deg))
-    compass_deviation_std_deg: list[float] = field(default_factory=lambda: [1.5, 1.5, 1.0, 1.0],
+    compass_deviation_std_deg: list[float] = field(default_factory=lambda: [1.22, 1.22, 0.5, 0.5],
                                                    metadata=_opt(_four_std_deg))
     # ogcd: sigma of the compass offset's error (a captured offset: the mean of the standstill readings)
     compass_offset_error_std_deg: float = field(default=0.3, metadata=_opt(_range(0, 30, open_lo=True)))

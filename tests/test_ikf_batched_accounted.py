@@ -78,7 +78,7 @@ def test_batched_with_noise_per_filter_equals_single_filters_stepped_accounted(m
     noise takes the offset from the bearing and the rotation since the read)."""
     n, steps = 8, 700
     noises = _variants(n)
-    cfg = FilterConfig(mode=mode)
+    cfg = FilterConfig(mode=mode, unlearnt_deviation="dwell")
     streams = [_stream_with_faults(3 if shared else 10 + i, steps) for i in range(n)]
     gaps = streams[0][1]
     singles = [IndirectKalmanFilter(dataclasses.replace(cfg, noise=nz), pose=(0.5, -1.0, 0.3), calibration=CAL)
@@ -129,7 +129,7 @@ def test_batched_with_noise_per_filter_equals_single_filters_stepped_accounted(m
 
 def test_the_innovations_are_signed_and_their_squares_over_s_are_the_nis():
     n = 3
-    b = BatchedIKF(n, FilterConfig(mode="ogc"), noise=_variants(n))
+    b = BatchedIKF(n, FilterConfig(mode="ogc", unlearnt_deviation="dwell"), noise=_variants(n))
     for r in random_inputs(5, 120, p_gyro_missing=0.0, p_compass_missing=0.0, compass_outage=None):
         b.step_accounted(r[0], r[1], r[2], r[3], r[4], r[5])
         np.testing.assert_allclose(b.last_innovation_a ** 2 / b.last_s_a, b.last_nis_a, rtol=1e-12)
@@ -161,7 +161,7 @@ def test_the_gap_inflation_uses_the_last_increment_rates():
 
 
 def test_bad_noise_lists_and_pose_blocks_are_value_errors():
-    cfg = FilterConfig()
+    cfg = FilterConfig(unlearnt_deviation="dwell")
     with pytest.raises(ValueError, match="sequence of 3"):
         BatchedIKF(3, cfg, noise=[NoiseConfig(), NoiseConfig()])
     b = BatchedIKF(2, cfg)
@@ -175,9 +175,9 @@ def test_bad_noise_lists_and_pose_blocks_are_value_errors():
 
 def test_one_setting_for_all_is_the_scalar_path_with_that_setting():
     nz = dataclasses.replace(NoiseConfig(), gyro_arw_rad_per_rtsec=0.003)
-    b = BatchedIKF(4, FilterConfig(), noise=[nz] * 4)
+    b = BatchedIKF(4, FilterConfig(unlearnt_deviation="dwell"), noise=[nz] * 4)
     assert b.noises is None and b.config.noise == nz
-    single = IndirectKalmanFilter(FilterConfig(noise=nz))
+    single = IndirectKalmanFilter(FilterConfig(noise=nz, unlearnt_deviation="dwell"))
     for r in random_inputs(1, 200):
         b.step_accounted(*r[:4], _nan(r[4]), _nan(r[5]))
         single.step_accounted(*r)

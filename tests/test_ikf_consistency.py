@@ -62,8 +62,9 @@ def monte_carlo():
     n_steps = runs.d_left_m.shape[1]
     out = {}
     for mode in ("odometry", "gyro", "og", "ogc"):
-        f = BatchedIKF(N_RUNS, FilterConfig(mode=mode, wheelbase_nominal_m=B_NOMINAL_M, noise=NOISE, **DEVIATION),
-                       calibration=prior)
+        # the nine-state ogc (the batched filter's); the consider-state ogc's consistency: test_paper_claims.py
+        f = BatchedIKF(N_RUNS, FilterConfig(mode=mode, unlearnt_deviation="dwell", wheelbase_nominal_m=B_NOMINAL_M,
+                                            noise=NOISE, **DEVIATION), calibration=prior)
         nees_t = []
         for k in range(n_steps):
             f.step(runs.dt_s, runs.d_left_m[:, k], runs.d_right_m[:, k], runs.dpsi_rad[:, k],

@@ -77,8 +77,15 @@ def noisy_captures(tmp_path_factory) -> list[Path]:
 
 @pytest.fixture(scope="module")
 def ogc_stream(noisy_captures):
-    """The first capture decoded once (its replay's ogc records kept); its tick inputs serve every mode."""
-    return decode_capture(str(noisy_captures[0]), default_config(), mode="ogc", keep_records=True)
+    """The first capture decoded once (its replay's ogc records kept); its tick inputs serve every mode. Its
+    filter section is the nine-state ogc's (``unlearnt_deviation = "dwell"``), which the batched filter covers:
+    the default ogc carries consider states and is stepped per filter (the per-filter stepper's tests)."""
+    stream = decode_capture(str(noisy_captures[0]), _dwell(default_config()), mode="ogc", keep_records=True)
+    return dataclasses.replace(stream, config=_dwell(stream.config))  # the capture's sections, this filter
+
+
+def _dwell(cfg):
+    return cfg.replace(filter=dataclasses.replace(cfg.filter, unlearnt_deviation="dwell"))
 
 
 def _settings(n: int) -> list[NoiseConfig]:
@@ -118,10 +125,15 @@ def test_the_batched_step_is_the_bridge_step_of_single_filters(ogc_stream):
         p = bridge.filters["ogc"].P
         d = np.sqrt(np.diag(p))
         assert (np.abs(filters.covariance(i) - p) / np.outer(d, d)).max() < 1e-12
-    # the config's own setting is the replay's own filter: same NIS as the replay's records
+    # the config's own setting is the replay's own filter: same NIS as a replay's records (the same filter section)
     base = batched_filters(stream.config, "ogc", [NoiseConfig()], stream.startup)
     base_stepper = BatchedStepper(base)
-    for inputs, rec in zip(stream.ticks, stream.records):
+    records: list[dict] = []
+    replay = CaptureReplay(stream.path, stream.config, modes=["ogc"], on_record=records.append)
+    replay.station.config = replay.station.config.replace(filter=stream.config.filter)
+    replay.run()
+    assert len(records) == len(stream.ticks)
+    for inputs, rec in zip(stream.ticks, records):
         if base_stepper.step(inputs) is not None and rec["nis"]["A"] is not None:
             assert base.last_nis_a[0] == pytest.approx(rec["nis"]["A"], rel=1e-12)
 

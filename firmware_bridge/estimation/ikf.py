@@ -93,8 +93,11 @@ MODE_BLOCKS: dict[str, tuple[str, ...]] = {"ogcd": (deviation.BLOCK_NAME,),
 UNLEARNT_DEVIATION = ("consider", "dwell")
 #: prior sigmas of the deviation coefficients B, C, D, E (deg) when neither config nor a calibration file
 #: gives them: the emulated CMPS03's one-cycle deviation has amplitude U(0, 3) deg at a uniform phase, so
-#: B = amp cos(phase) has an RMS of sqrt(E[amp^2] / 2) = 1.22 deg; D, E (soft iron): a guess
-DEVIATION_PRIOR_STD_DEG = (1.5, 1.5, 1.0, 1.0)
+#: B = amp cos(phase) has an RMS of sqrt(E[amp^2] / 2) = 1.22 deg; D, E (soft iron, smaller on a robot than
+#: the motors' and steel's one-cycle term): a guess, half of it. ogc carries them as consider states, so the
+#: prior is what it allows for all run long: a wider one (1.5, 1.5, 1.0, 1.0 before) left ogc conservative
+#: at the end of the rectangle (pose NEES 2.29 below the 50-run band's 2.36; 2.43 with these, seeds 401-450)
+DEVIATION_PRIOR_STD_DEG = (1.22, 1.22, 0.5, 0.5)
 #: prior sigma of the compass offset's error a (deg): a captured offset is the mean of the readings at
 #: standstill (20 readings of 1 deg noise: 0.22 deg); a configured offset's is its accuracy
 OFFSET_ERROR_STD_DEG = 0.3
