@@ -3,17 +3,15 @@
 The campaign is the short version of ``benchmarks/update_c.py`` (50 runs per floor, in the README and
 docs/update-c.md): 8 runs of the rectangle on the slippery floor (seeds 401-408) and 6 on today's
 (401-406), og, ogc, ogca and oga on the same sensor stream, the accelerometer mounted at (0.10, 0,
-0.05) m as the README's example; one slippery run (seed 405) is captured for the replay test. What is asserted is what the data show. The issue's claims that they do not show are
-asserted the other way round (so that a change which makes them hold is noticed), as
-tests/test_paper_claims.py does: ogca's final error is not 30 % below ogc's on the slippery floor
-(50 runs: 22 % on seeds 401-450 and on 501-550; the oracle bound in docs/update-c.md: removing every slip
-episode and shove from the floor brings ogc itself 36 % down). On the slippery floor the filter carries
-the floor's slip episodes as held steps (the held slip model, ``accel_slip_rate_per_m`` and the episodes'
-length and loss, the floor's own figures): ogca's NEES is inside the band (50 runs: 2.79 halfway, 2.78 at
-the end against [2.36, 3.72]; 8 runs here: 3.05 / 3.48 against [1.55, 4.92]); ogc, which cannot see a
-slip, stays overconfident (6.6 / 5.5). On 8 runs the medians of ogca and ogc are a coin's toss (2.75 and
-2.73 cm): ogca nearer than ogc is asserted run by run, as the benchmark states it (8 runs: -0.41 +- 0.31
-cm; 50: -0.51 +- 0.15).
+0.05) m as the README's example; one slippery run (seed 405) is captured for the replay test.
+What is asserted is what the data show. With ogc and ogca carrying the compass deviation as consider
+states (docs/compass-deviation.md) the issue's 30 % holds on the slippery floor's 50 runs (ogca 1.20 against ogc 1.96 cm on seeds 401-450, 39 %; 1.09 against 1.95 on
+501-550, 44 %); on the 8 runs here it is 18 % (1.39 against 1.69 cm: an 8-run median is noisy), so the
+bound here is 10 %, and ogca nearer than ogc run by run (8 runs: -0.40 +- 0.28 cm; 50: -0.79 +- 0.13). On
+the slippery floor the filter carries the floor's slip episodes as held steps (the held slip model,
+``accel_slip_rate_per_m`` and the episodes' length and loss, the floor's own figures): ogca's NEES is
+inside the band (50 runs, seeds 401-450: 2.84 halfway, 2.40 at the end against [2.36, 3.72]; on seeds
+501-550 2.27 halfway, below it); ogc, which cannot see a slip, stays overconfident (8.3 / 9.3).
 """
 
 from __future__ import annotations
@@ -90,8 +88,8 @@ def test_on_the_slippery_floor_ogca_ends_nearer_than_ogc_and_is_consistent(campa
     err = {m: _metric(runs, m, "final_error_m") for m in MODES}
     assert float(np.mean(err["ogca"] - err["ogc"])) < 0.0, {m: np.median(v) for m, v in err.items()}  # run by run
     assert np.median(err["oga"]) <= 1.1 * np.median(err["og"])
-    # as measured, not as the issue hoped: not 30 % below (module docstring)
-    assert np.median(err["ogca"]) > 0.7 * np.median(err["ogc"])
+    # the issue's 30 % is the 50-run benchmark's (39 % and 44 %); 8 runs: 18 % (module docstring)
+    assert np.median(err["ogca"]) <= 0.9 * np.median(err["ogc"])
     lo, hi = chi2_mean_bounds(3, N_SLIPPERY)
     for key in ("nees", "nees_mid"):  # the held slip model: ogca consistent; oga (no compass) not overconfident
         nees = {m: float(np.mean(_metric(runs, m, key))) for m in MODES}
@@ -104,7 +102,7 @@ def test_on_the_slippery_floor_ogca_ends_nearer_than_ogc_and_is_consistent(campa
 def test_on_todays_floor_ogca_is_no_worse_than_ogc_and_consistent(campaign):
     runs = campaign["default"]
     diff = _metric(runs, "ogca", "final_error_m") - _metric(runs, "ogc", "final_error_m")
-    assert float(np.mean(diff)) < 0.003, diff  # paired, run by run (50 runs: medians 2.20 and 2.21 cm)
+    assert float(np.mean(diff)) < 0.003, diff  # paired, run by run (50 runs: medians 1.01 and 1.05 cm)
     lo, hi = chi2_mean_bounds(3, N_TODAY)
     for key in ("nees", "nees_mid"):
         assert lo <= float(np.mean(_metric(runs, "ogca", key))) <= hi
