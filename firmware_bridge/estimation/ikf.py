@@ -32,7 +32,7 @@ calibrated gyro, distance from odometry, nothing learnt), ``og`` (update A),
 ``compass_deviation`` block with ``consider`` set, blocks.py; ``unlearnt_deviation = "dwell"`` is the nine-state
 ogc of the last round, which weights each reading by the time spent at its heading instead, model.py),
 ``ogcd`` (updates A and B with the compass deviation
-as four more states, ``deviation.py``: the nine states plus the
+as six more states, ``deviation.py``: the nine states plus the
 ``compass_deviation`` block of ``blocks.py``; update B then uses the deviation
 model, the reading's age and the residual compass noise instead of the
 correlation-inflated accuracy). odometry, gyro, og and the dwell ogc are the nine-state filter whose
