@@ -21,7 +21,6 @@ import math
 import os
 import subprocess
 import sys
-import time
 import tomllib
 from pathlib import Path
 
@@ -165,17 +164,15 @@ def _nis_means_of(records: list[dict]) -> tuple[float, float]:
     return sum(a) / len(a), sum(b) / len(b)
 
 
-def test_tune_against_n_separate_replays_same_verdicts_and_its_speed_up(noisy_captures, capsys):
-    """N settings: one decode and one batched pass, against N replays each with its setting."""
+def test_tune_against_n_separate_replays_same_verdicts(noisy_captures):
+    """N settings: one decode and one pass (the default ogc, with its consider states: one filter per
+    setting), against N replays each with its setting. The speed-up is benchmarks/bench_cluster.py's."""
     path = str(noisy_captures[1])
     cfg = default_config()
     settings = [{}] + [{"gyro_arw_rad_per_rtsec": v} for v in np.linspace(4e-4, 3e-3, 11).tolist()]
-    t0 = time.perf_counter()
     result = run_tune_task(TuneTask(path, config_to_plain(cfg), "ogc", tuple(settings)))
     ranking, current = rank([result], settings, {})
-    batched_s = time.perf_counter() - t0
     by_value = {r["setting"]["gyro_arw_rad_per_rtsec"]: r for r in ranking}
-    t0 = time.perf_counter()
     separate = {}
     for s in settings[1:]:
         records: list[dict] = []
@@ -184,18 +181,12 @@ def test_tune_against_n_separate_replays_same_verdicts_and_its_speed_up(noisy_ca
         replay.station.config = replay.station.config.replace(filter=dataclasses.replace(cfg.filter, noise=s))
         replay.run()
         separate[s["gyro_arw_rad_per_rtsec"]] = _nis_means_of(records)
-    separate_s = time.perf_counter() - t0
     for value, (mean_a, mean_b) in separate.items():
         row = by_value[value]
         assert row["nis_a"]["mean"] == pytest.approx(mean_a, rel=1e-9)
         assert row["nis_b"]["mean"] == pytest.approx(mean_b, rel=1e-9)
     m, _ = truncated_chi2_moments(result["gates"][0])
     assert current["nis_a"]["expected"] == pytest.approx(m) and 0.9 < m < 1.0
-    speed_up = separate_s / batched_s
-    with capsys.disabled():
-        print(f"\ntune, {len(settings) - 1} settings over one capture: batched {batched_s:.2f} s, "
-              f"{len(settings) - 1} separate replays {separate_s:.2f} s: {speed_up:.1f}x")
-    assert speed_up > 2.0
 
 
 def _degraded(ticks: list) -> list:
