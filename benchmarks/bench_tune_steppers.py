@@ -8,13 +8,14 @@ ticks, with the bridge's semantics (``firmware_bridge/tuning/stepper.py``), by
 * ``FilterStepper``: S ``IndirectKalmanFilter``, each through its own ``step_accounted``
   (what ``tune`` uses for modes with block states, ``ogcd``),
 
-both in mode ``ogc``, after an untimed warm-up alternately ``--repeats`` times (the order swapped each time), with
+both in the nine-state ``ogc`` (``[filter] unlearnt_deviation = "dwell"``, which the batched filter covers), after an untimed warm-up alternately ``--repeats`` times (the order swapped each time), with
 their ``InnovationStats`` checked equal (1e-12). A settings-step is one setting over one fused
 tick::
 
     rate = S * fused ticks / wall (s)         ratio = rate(batched) / rate(per-filter)
 
-The per-filter stepper in mode ``ogcd`` (15 states) is timed too: the cost of ``tune --mode ogcd``.
+The per-filter stepper in mode ``ogcd`` and in the default ``ogc`` (its deviation as consider states; both
+15 states) is timed too: the cost of ``tune --mode ogcd`` and ``tune --mode ogc``.
 
     PYTHONPATH=. python3 benchmarks/bench_tune_steppers.py [--settings 64] [--repeats 2] [--json]
 """
@@ -22,6 +23,7 @@ The per-filter stepper in mode ``ogcd`` (15 states) is timed too: the cost of ``
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import platform
@@ -67,10 +69,13 @@ def bench_steppers(settings: int = 64, repeats: int = 2) -> dict[str, Any]:
         stream = decode_capture(path, cfg, mode="ogc")
     noises = _noises(settings)
 
-    def make(kind: str, mode: str) -> BatchedStepper | FilterStepper:
+    consider = stream.config
+    nine = consider.replace(filter=dataclasses.replace(consider.filter, unlearnt_deviation="dwell"))
+
+    def make(kind: str, mode: str, config: Any = nine) -> BatchedStepper | FilterStepper:
         if kind == "batched":
-            return BatchedStepper(batched_filters(stream.config, mode, noises, stream.startup))
-        return FilterStepper(single_filters(stream.config, mode, noises, stream.startup))
+            return BatchedStepper(batched_filters(config, mode, noises, stream.startup))
+        return FilterStepper(single_filters(config, mode, noises, stream.startup))
 
     for kind in ("batched", "per_filter"):  # warm-up (first calls, caches): not timed
         warm = make(kind, "ogc")
@@ -91,6 +96,7 @@ def bench_steppers(settings: int = 64, repeats: int = 2) -> dict[str, Any]:
         for key in ("a_sum", "b_sum", "q"):
             np.testing.assert_allclose(sums["per_filter"][key], sums["batched"][key], rtol=1e-12, equal_nan=True)
     ogcd_wall, _ = _run(make("per_filter", "ogcd"), stream)
+    consider_wall, _ = _run(make("per_filter", "ogc", consider), stream)
     steps = settings * fused
     rates = {k: [steps / w for w in v] for k, v in walls.items()}
     return {"settings": settings, "fused_ticks": fused, "repeats": repeats, "mode": "ogc",
@@ -98,6 +104,7 @@ def bench_steppers(settings: int = 64, repeats: int = 2) -> dict[str, Any]:
             "batched_steps_per_s": rates["batched"], "per_filter_steps_per_s": rates["per_filter"],
             "ratio": [b / p for b, p in zip(rates["batched"], rates["per_filter"])],
             "ogcd_per_filter_s": ogcd_wall, "ogcd_per_filter_steps_per_s": steps / ogcd_wall,
+            "ogc_consider_per_filter_s": consider_wall, "ogc_consider_per_filter_steps_per_s": steps / consider_wall,
             "machine": f"{platform.machine()}, {os.cpu_count()} cores, {platform.python_version()}",
             "load_avg_1min": os.getloadavg()[0]}
 
@@ -122,6 +129,8 @@ def main(argv: list[str] | None = None) -> int:
               f"batched {f['ratio'][r]:.1f}x")
     print(f"  per-filter, mode ogcd: {f['ogcd_per_filter_s']:.2f} s, "
           f"{f['ogcd_per_filter_steps_per_s']:,.0f} settings-steps/s")
+    print(f"  per-filter, the default ogc (consider states): {f['ogc_consider_per_filter_s']:.2f} s, "
+          f"{f['ogc_consider_per_filter_steps_per_s']:,.0f} settings-steps/s")
     return 0
 
 
