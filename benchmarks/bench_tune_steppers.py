@@ -99,7 +99,7 @@ def bench_steppers(settings: int = 64, repeats: int = 2) -> dict[str, Any]:
     consider_wall, _ = _run(make("per_filter", "ogc", consider), stream)
     steps = settings * fused
     rates = {k: [steps / w for w in v] for k, v in walls.items()}
-    return {"settings": settings, "fused_ticks": fused, "repeats": repeats, "mode": "ogc",
+    return {"settings": settings, "fused_ticks": fused, "repeats": repeats, "mode": "ogc (nine states: dwell)",
             "batched_s": walls["batched"], "per_filter_s": walls["per_filter"],
             "batched_steps_per_s": rates["batched"], "per_filter_steps_per_s": rates["per_filter"],
             "ratio": [b / p for b, p in zip(rates["batched"], rates["per_filter"])],
