@@ -4,9 +4,9 @@ Per route, N full-stack runs (seeds 401 .. 400+N, Table 1 errors drawn per seed,
 and bumps on; all fused modes on the same sensor stream), asserted:
 
 * every fused mode's (og, ogc, ogcd) average pose NEES halfway and at the end inside
-  the two-sided 95 % band of an N-run average (measured, 8 runs: 1.73-3.76 on the three
-  short routes, 2.94-4.11 on the random one (6 runs, band [1.37, 5.25]); in the 20-run
-  benchmark ogcd sits just below its band at two points, README);
+  the two-sided 95 % band of an N-run average (measured, 8 runs: 1.77-4.81 on the three
+  short routes, 3.56-4.80 on the random one (6 runs, band [1.37, 5.25]); in the 20-run
+  benchmark 29 of 30 are inside, ogcd 2.01 at the end of the figure-eight below, README);
 * ogc and ogcd no worse than og in position (median final error).
 
 The rectangle is the paper-claims campaign's (tests/test_paper_claims.py, 50 runs,
@@ -16,9 +16,10 @@ keep the suite's time (about 30 s on 2 cores); the 20-run campaign the issue's t
 average is [1.55, 4.92]: wide, but the table before the fixes (ogc at 5.4 and 6.7) is outside it.
 Measured there (20 runs), the route table before the fixes had ogc at 5.4 (umbmark-cw)
 and 6.7 (umbmark-ccw), og at 4.6 (figure-eight): the gyro-bias prior of the standstill
-null was overconfident by 2x (devices/crs03.py), and ogc counted the compass's
+null was overconfident by 2x (devices/crs03.py), ogc counted the compass's
 heading-dependent deviation as noise that decorrelates in 3 s however long the heading
-was held (estimation/model.py).
+was held, and took the four legs' deviations for independent (now consider states:
+docs/compass-deviation.md), and the gyro's lag behind the odometry was unmodelled.
 """
 
 from __future__ import annotations
