@@ -150,8 +150,8 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--seed", type=A.integer(), default=1, metavar="S", help="seed of --sample (default 1)")
     t.add_argument("--mode", choices=["og", "ogc", "ogcd"], default="ogc",
                    help="the filter mode the settings are scored in (default ogc: updates A and B); a mode "
-                        "with block states (ogcd: the compass deviation) steps one single filter per setting, "
-                        "slower")
+                        "with block states (ogcd, and ogc unless [filter] unlearnt_deviation = \"dwell\") steps "
+                        "one single filter per setting, slower")
     t.add_argument("--top", type=A.integer(1, 1000), default=5, metavar="K", help="settings listed (default 5)")
     t.add_argument("--config", metavar="FILE", help="TOML config (its [filter] noise is the base of the settings)")
     _executor_options(t, "captures")

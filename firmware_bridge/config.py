@@ -173,7 +173,7 @@ class FilterSection:
                                                    metadata=_opt(_four_std_deg))
     # ogcd: sigma of the compass offset's error (a captured offset: the mean of the standstill readings)
     compass_offset_error_std_deg: float = field(default=0.3, metadata=_opt(_range(0, 30, open_lo=True)))
-    # ogc: the compass deviation it does not learn, carried as consider states ("consider", with ogcd's prior
+    # ogc, ogca: the compass deviation they do not learn, carried as consider states ("consider", with ogcd's prior
     # above) or the nine-state filter's dwell rule ("dwell": tune's batched filter, the last round's ogc)
     unlearnt_deviation: str = field(default="consider", metadata=_opt(_choice("consider", "dwell")))
     # Overrides of estimation.noise.NoiseConfig fields, by name (checked against that dataclass).

@@ -147,16 +147,19 @@ def scalar_update_consider(p: np.ndarray, u: np.ndarray, s: float, innovation: f
     """
     k = u / s
     k[consider] = 0.0
-    t = np.multiply.outer(k, u - (0.5 * s) * k)
-    tt = t + t.T
-    np.subtract(p, tt, out=tt)
-    return tt, k * innovation
+    return _joseph_with_gain(p, u, s, k, innovation)
 
 
 def scalar_update_numpy(p: np.ndarray, u: np.ndarray, s: float, innovation: float
                         ) -> tuple[np.ndarray, np.ndarray]:
     """:func:`scalar_update` as numpy expressions (the path without numba)."""
-    k = u / s
+    return _joseph_with_gain(p, u, s, u / s, innovation)
+
+
+def _joseph_with_gain(p: np.ndarray, u: np.ndarray, s: float, k: np.ndarray, innovation: float
+                      ) -> tuple[np.ndarray, np.ndarray]:
+    """``P - (k u^T + u k^T) + s k k^T`` and ``k * innovation`` for the gain ``k`` (the optimal ``u / s``, or
+    that with the consider rows zero), in the compiled kernel's order of operations."""
     t = np.multiply.outer(k, u - (0.5 * s) * k)
     tt = t + t.T  # a new array: ``t += t.T`` would copy its overlapping operand first
     np.subtract(p, tt, out=tt)  # P - (t + t^T)

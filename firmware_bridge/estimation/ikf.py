@@ -290,6 +290,9 @@ class IndirectKalmanFilter:
         #: the consider states' indices (ogc: the deviation block), None when every state is estimated
         consider = self.layout.consider_columns()
         self._consider = np.array(consider, dtype=np.intp) if consider else None
+        #: the block states a result reports, (index after the nine, name): the estimated ones, not the consider
+        self._reported = tuple((k, name) for k, name in enumerate(self.layout.state_names())
+                               if N_STATES + k not in consider)
         self._theta_ref = theta  # the start heading: where an "auto" compass offset was captured
         self._dwell = model.HeadingDwell(math.radians(config.noise.compass_decorrelation_deg))  # ogc
         self._deviation_m2 = config.deviation_second_moments()
@@ -656,12 +659,8 @@ class IndirectKalmanFilter:
         extra: dict[str, float] = {}
         extra_sigma: dict[str, float] = {}
         if self.layout.extended:
-            names = self.layout.state_names()
             values = self.extra.tolist()
-            carried = self.layout.consider_columns()  # not estimates: not reported
-            for k, name in enumerate(names):
-                if N_STATES + k in carried:
-                    continue
+            for k, name in self._reported:
                 v = rows[N_STATES + k][N_STATES + k]
                 extra[name] = values[k]
                 extra_sigma[name] = math.sqrt(abs(v)) if math.isfinite(v) else math.nan
