@@ -28,7 +28,7 @@ the threaded sink) and, once the ticks run, measures for ``seconds``:
   schedstat), the part of it spent inside the emulated bus (the ADXL345's
   register file: on a robot the kernel's i2c-dev), and the rest, what the
   daemon itself spends reading the FIFO (``accel_fifo_cpu_pct``: the driver's
-  50 drains a second, the feed, the stuck detector, the thread's wake-ups).
+  drains (one a tick at 10 Hz and 100 Hz), the feed, the stuck detector, the thread's wake-ups).
 
 Cases (``--matrix``)::
 
@@ -306,6 +306,7 @@ def bench_loop(case: LoopCase) -> dict[str, Any]:
         runs0 = _thread_runs(names.get("clock-events"))
         ticks0 = station.scheduler.ticks
         accel0 = station.accel_feed.received if station.accel_feed is not None else 0
+        drains0 = station.accel.stats["polls"] if station.accel is not None else 0
         ru0 = resource.getrusage(resource.RUSAGE_SELF)
         wall0 = time.monotonic()
         stop.wait(case.seconds)  # the measured span (stop is only set below)
@@ -354,7 +355,8 @@ def bench_loop(case: LoopCase) -> dict[str, Any]:
             bus_pct = 100.0 * meter.bus_by_thread_s.get("reader-accel", 0.0) / wall_s
             result.update(accel_reader_cpu_pct=reader_pct, accel_bus_cpu_pct=bus_pct,
                           accel_fifo_cpu_pct=None if reader_pct is None else reader_pct - bus_pct,
-                          accel_samples_per_s=(station.accel_feed.received - accel0) / wall_s)
+                          accel_samples_per_s=(station.accel_feed.received - accel0) / wall_s,
+                          accel_drains_per_s=(station.accel.stats["polls"] - drains0) / wall_s)
     finally:
         if watch in gc.callbacks:
             gc.callbacks.remove(watch)
@@ -430,7 +432,8 @@ def main(argv: list[str] | None = None) -> int:
         if case.accel and r.get("accel_fifo_cpu_pct") is not None:
             print(f"{'':<28} accel reader {r['accel_reader_cpu_pct']:.3f} % = in the emulated bus "
                   f"{r['accel_bus_cpu_pct']:.3f} % + reading the FIFO {r['accel_fifo_cpu_pct']:.3f} % "
-                  f"({r['accel_samples_per_s']:.0f} samples/s)", flush=True)
+                  f"({r['accel_samples_per_s']:.0f} samples/s in {r['accel_drains_per_s']:.1f} drains/s)",
+                  flush=True)
     return 0
 
 

@@ -14,7 +14,13 @@
   past 0x39 read 0 (**assumption**; "do not access" in the data sheet), and the
   pointer wraps from 0xFF to 0x00.
 * Sampling: while POWER_CTL's Measure bit is set, one sample every 1/ODR on the
-  clock (BW_RATE's rate code; the first one period after Measure is set).
+  clock (BW_RATE's rate code), at the instants of an output data clock that runs
+  on its own grid from power-up (``origin + k / ODR``, the origin the emulator's
+  creation): the first sample is the grid's next instant after Measure is set
+  (0 to 1 period; the data sheet's turn-on time, 1.1 ms + 1/ODR, is not modelled).
+  When the driver writes thus never moves the instants at which the world is
+  asked for its acceleration (a world whose random slips are drawn per step would
+  otherwise depend on it).
   Without a clock: in bypass mode a fresh sample at the start of each
   transaction, in the FIFO modes only through :meth:`tick`.
 * FIFO (FIFO_CTL): bypass (the data registers hold the newest sample; Overrun
@@ -120,6 +126,8 @@ class Adxl345Emulator(I2cDevice):
         self.garbage = False
         self._lock = threading.RLock()
         self._timer: Any = None
+        #: the output data clock's origin: it runs on its own grid from power-up, measure gates it
+        self._odr_origin_s = clock.now() if clock is not None else 0.0
         self.samples = 0  # samples taken
         self.samples_lost = 0  # samples overwritten (stream) or dropped (FIFO mode) unread: the truth
         self.sample_times_s: deque[float] = deque(maxlen=4096)  # when each of the last samples was taken
@@ -246,9 +254,14 @@ class Adxl345Emulator(I2cDevice):
             self._timer = None
 
     def _restart_timer(self) -> None:
+        """Sample at the ODR from the next instant of the output data clock's grid (``origin + k / ODR``,
+        the origin at power-up): when the driver writes POWER_CTL or BW_RATE does not move the
+        sample instants, only which of them are taken (and so neither what the world is asked when)."""
         self._stop_timer()
         if self.clock is not None and self.measuring:
-            self._timer = self.clock.call_every(1.0 / self.rate_hz, self._sample)
+            period = 1.0 / self.rate_hz
+            k = math.floor((self.clock.now() - self._odr_origin_s) / period + 1e-6) + 1
+            self._timer = self.clock.call_every(period, self._sample, first_s=self._odr_origin_s + k * period)
 
     # -- registers ----------------------------------------------------------------------------------
     def _shown(self) -> tuple[int, int, int]:

@@ -35,14 +35,30 @@ def _accel_config(**accel):
 
 
 @pytest.fixture(scope="module")
-def lockstep(tmp_path_factory):
+def lockstep_timing():
+    """Filled by ``lockstep``: the simulated instants of the accelerometer's drains and of the ticks."""
+    return {}
+
+
+@pytest.fixture(scope="module")
+def lockstep(tmp_path_factory, lockstep_timing):
     tmp = tmp_path_factory.mktemp("accel")
     path = tmp / "accel.pcapng"
-    records, ticks, seen = [], [], {}
+    records, ticks, seen = [], [], lockstep_timing
+
+    drains, tick_times = [], []
 
     def on_station(station):
         seen["station"] = station
         station.bridge.tick_listeners.append(lambda inputs, recs: ticks.append(inputs))
+        station.bridge.tick_listeners.append(lambda inputs, recs: tick_times.append(station.clock.now()))
+        service = station.accel.service  # the reader looks it up at each drain
+
+        def timed_service():
+            drains.append(station.clock.now())
+            return service()
+        station.accel.service = timed_service
+        seen["drains"], seen["tick_times"] = drains, tick_times
 
     simulate_run(RunSpec(route="rectangle", seed=3, modes=MODES, capture_path=str(path), config=_accel_config()),
                  on_record=records.append, on_station=on_station)
@@ -56,6 +72,23 @@ def test_the_station_reads_the_accelerometer_and_reports_its_health(lockstep):
     assert station.accel_feed.received > 7000  # 100 Hz over the run
     assert {r["health"]["accel"] for r in records} == {"ok"}
     assert station.bridge.status()["feeds"]["accel"]["received"] == station.accel_feed.received
+
+
+def test_once_the_ticks_run_the_fifo_is_drained_once_a_tick_its_lead_before_it(lockstep, lockstep_timing):
+    _, _, _, station = lockstep
+    seen = lockstep_timing
+    drains, ticks = np.array(seen["drains"]), np.array(seen["tick_times"])
+    assert len(ticks) > 700
+    # before the first tick: every 20 ms, as the robot reader (the standstill calibration's seconds)
+    before = drains[drains < ticks[0] - 0.1]
+    assert len(before) > 100 and np.allclose(np.diff(before), 0.02, atol=1e-6)
+    # then one drain between consecutive ticks, 2 ms + (FIFO_STATUS + 10 entries) x 0.83 ms before the tick
+    lead = 0.002 + 11 * 0.00083
+    after = drains[drains > ticks[0]]
+    following = ticks[np.searchsorted(ticks, after)[:-1]]
+    assert len(after) >= len(ticks) - 2
+    assert np.allclose(following - after[:-1], lead, atol=1e-6)
+    assert station.accel.stats["overruns"] == 0 and station.accel.stats["samples_lost"] == 0
 
 
 def test_every_fused_tick_carries_the_accelerometer_over_its_encoder_interval(lockstep):

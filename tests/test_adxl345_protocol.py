@@ -163,6 +163,25 @@ def test_samples_at_the_output_data_rate(rate_code, per_100ms):
     assert bus.read_byte_data(A, 0x39) == per_100ms and emu.samples == per_100ms
 
 
+def test_the_sample_instants_are_the_output_data_clocks_not_the_writes():
+    # the emulator's output data clock runs on its own grid from power-up (its creation here, t = 0):
+    # measure switched on at any instant takes the grid's next instants, 10 ms apart at 100 Hz
+    clock = SimClock()
+    bus = EmulatedSMBus(1)
+    emu = Adxl345Emulator(clock=clock)
+    bus.attach(A, emu)
+    clock.advance(0.0237)
+    bus.write_byte_data(A, 0x38, 0x80)  # stream mode
+    bus.write_byte_data(A, 0x2D, 0x08)  # measure
+    clock.advance(0.05)
+    assert list(emu.sample_times_s) == pytest.approx([0.03, 0.04, 0.05, 0.06, 0.07])
+    bus.write_byte_data(A, 0x2D, 0x00)
+    clock.advance(0.0111)
+    bus.write_byte_data(A, 0x2D, 0x08)  # again, off the grid
+    clock.advance(0.03)
+    assert list(emu.sample_times_s)[5:] == pytest.approx([0.09, 0.10, 0.11])
+
+
 def test_level_sample_reads_plus_one_g_on_z():
     clock = SimClock()
     bus, _ = configured(clock)

@@ -1,7 +1,7 @@
 """The accelerometer's hand-over point: ADXL345 samples in, the acceleration over an encoder interval out.
 
 The accelerometer reader (:mod:`firmware_bridge.runtime.assembly`) drains the
-FIFO every :data:`ACCEL_POLL_PERIOD_S` and pushes the samples (body frame, x
+FIFO just before each tick (:mod:`firmware_bridge.runtime.accel_drain`) and pushes the samples (body frame, x
 forward, y left, m/s^2, :class:`~firmware_bridge.devices.samples.AccelSample`)
 into an :class:`AccelFeed`. At each tick the bridge asks it for the interval of
 that tick's encoder increment, as it asks the gyro feed, and puts the answer,
@@ -28,7 +28,7 @@ without gaps (one's ``t1`` is the next one's ``t0``), samples are counted in
 the interval whose ``(t0, t1]`` holds their signal instant, and those before
 ``t0`` are dropped once an interval past them was asked for (the last one is
 kept to interpolate the start). A sample read after the tick that asked for its
-interval (the tail of the interval is up to one poll period plus one output
+interval (the tail of the interval is up to the drain's lead plus one output
 data period long) is not in that interval's ``samples``: its span is
 ``[first_s, last_s]``, and past ``last_s`` the acceleration is held.
 
@@ -50,13 +50,7 @@ from typing import Any
 
 from firmware_bridge.devices.samples import AccelSample
 
-__all__ = ["AccelIncrement", "AccelFeed", "ACCEL_POLL_PERIOD_S", "default_accel_delay_s"]
-
-#: how often the accelerometer's FIFO is drained: 50 Hz, so that at a tick the newest sample is at
-#: most 20 ms (plus one output data period) old and the tail of the tick's encoder interval that no
-#: sample covers yet is as short as the gyro's hold (30 ms). At 100 Hz that is 2 samples a poll; the
-#: 32-entry FIFO would last 0.32 s.
-ACCEL_POLL_PERIOD_S = 0.02
+__all__ = ["AccelIncrement", "AccelFeed", "default_accel_delay_s"]
 
 
 def default_accel_delay_s(rate_hz: float) -> float:

@@ -16,9 +16,10 @@ Readers (device I/O never happens on the tick thread):
 * compass -- ``Cmps03Compass.poll()`` at its period;
 * gyro -- the I2C ADC source reads at its rate (its own clock timer), the CAN source
   drains its bus, GYROpac comes with the robot's packets;
-* accelerometer (``[accel] enabled``) -- ``Adxl345.service()`` every
-  :data:`~firmware_bridge.runtime.accel_feed.ACCEL_POLL_PERIOD_S` (configures the part once it
-  answers, then drains its FIFO) into an :class:`~firmware_bridge.runtime.accel_feed.AccelFeed`.
+* accelerometer (``[accel] enabled``) -- ``Adxl345.service()`` (configures the part once it
+  answers, then drains its FIFO) into an :class:`~firmware_bridge.runtime.accel_feed.AccelFeed`,
+  a lead before each tick's deadline once the ticks run, every 20 ms before
+  (:class:`~firmware_bridge.runtime.accel_drain.AccelDrainSchedule`).
 
 A replay runs no reader on a timer: it runs each read where the capture
 recorded it, in the recorded order (:meth:`Station.on_arrival` gives, per
@@ -49,7 +50,8 @@ from firmware_bridge.errors import BridgeError
 from firmware_bridge.estimation.calibration import Calibration
 from firmware_bridge.estimation.ikf import FilterConfig, IndirectKalmanFilter
 from firmware_bridge.estimation.noise import NoiseConfig
-from firmware_bridge.runtime.accel_feed import ACCEL_POLL_PERIOD_S, AccelFeed, default_accel_delay_s
+from firmware_bridge.runtime.accel_drain import STARTUP_PERIOD_S, AccelDrainSchedule
+from firmware_bridge.runtime.accel_feed import AccelFeed, default_accel_delay_s
 from firmware_bridge.runtime.bridge import BridgeLimits, NavigationBridge
 from firmware_bridge.runtime.feeds import CompassFeed, EncoderFeed, GyroFeed
 from firmware_bridge.runtime.realtime import RealtimePolicy
@@ -112,6 +114,9 @@ class _Reader:
     name: str
     step: Callable[[], None]
     period_s: float
+    #: the instant of the next step given the time now (the accelerometer's drains lead the ticks);
+    #: None: every ``period_s``
+    next_wake_s: Callable[[float], float] | None = None
 
 
 @dataclass
@@ -173,7 +178,10 @@ class Station:
             start()
         self.robot.start()
         for r in self.readers:
-            self._handles.append(self.clock.call_every(r.period_s, _guarded(r)))
+            if r.next_wake_s is None:
+                self._handles.append(self.clock.call_every(r.period_s, _guarded(r)))
+            else:
+                self._handles.append(_Rescheduled(self.clock, _guarded(r), r.next_wake_s, self._stop))
 
     def start_ticks_simulated(self) -> None:
         self._ensure_startup()
@@ -304,9 +312,14 @@ class Station:
 
     def _reader_loop(self, r: _Reader) -> None:
         step = _guarded(r)
+        clock, next_wake = self.clock, r.next_wake_s
         while not self._stop.is_set():
             step()
-            self._stop.wait(r.period_s)
+            if next_wake is None:
+                self._stop.wait(r.period_s)
+            else:
+                now = clock.now()
+                self._stop.wait(max(0.0, next_wake(now) - now))
 
     def stop(self) -> None:
         """Stop ticks and readers (the tick in progress finishes), close the robot link cleanly."""
@@ -335,6 +348,24 @@ class Station:
         self.closers.clear()
 
 
+class _Rescheduled:
+    """A reader on a simulated clock whose next step is at ``next_wake_s(now)`` after each one."""
+
+    def __init__(self, clock: Any, step: Callable[[], None], next_wake_s: Callable[[float], float],
+                 stop: threading.Event) -> None:
+        self._clock, self._step, self._next, self._stop = clock, step, next_wake_s, stop
+        self._handle = clock.call_at(next_wake_s(clock.now()), self._fire)
+
+    def _fire(self) -> None:
+        if self._stop.is_set():
+            return
+        self._step()
+        self._handle = self._clock.call_at(self._next(self._clock.now()), self._fire)
+
+    def cancel(self) -> None:
+        self._handle.cancel()
+
+
 def _guarded(r: _Reader) -> Callable[[], None]:
     state = {"errors": 0}
 
@@ -355,8 +386,9 @@ def _gyro_model(cfg: BridgeConfig, adc: AdcSpec, *, sign: int = 1) -> Crs03Model
 
 
 def _open_accel(cfg: BridgeConfig, clock: Any, open_i2c: Callable[[str], Any], readers: list[_Reader],
-                arrivals: dict[tuple[str, int | None], Callable[[], None]]) -> tuple[Any, AccelFeed]:
-    """The ADXL345 on its I2C bus, its reader and the replay's per-read step (``[accel] enabled``)."""
+                arrivals: dict[tuple[str, int | None], Callable[[], None]]) -> tuple[Any, AccelFeed, _Reader]:
+    """The ADXL345 on its I2C bus, its reader and the replay's per-read step (``[accel] enabled``).
+    The reader's drain instants are set once the scheduler exists (:func:`build_station`)."""
     from firmware_bridge.devices.adxl345 import Adxl345
 
     a = cfg.accel
@@ -366,9 +398,10 @@ def _open_accel(cfg: BridgeConfig, clock: Any, open_i2c: Callable[[str], Any], r
     feed = AccelFeed(delay_s=default_accel_delay_s(a.rate_hz))
     # started by its reader once it answers (as a missing ADC is configured later): a replay's first
     # recorded read at its address is then the DEVID read that the live reader made
-    readers.append(_Reader("accel", lambda: feed.push_many(driver.service()), ACCEL_POLL_PERIOD_S))
+    reader = _Reader("accel", lambda: feed.push_many(driver.service()), STARTUP_PERIOD_S)
+    readers.append(reader)
     arrivals[(I2C_IFACE, a.address)] = lambda: feed.push_many(driver.read_once())
-    return driver, feed
+    return driver, feed, reader
 
 
 def build_station(cfg: BridgeConfig, clock: Any, *, modes: list[str] | None = None,
@@ -505,7 +538,9 @@ def build_station(cfg: BridgeConfig, clock: Any, *, modes: list[str] | None = No
         gyro_source.add_listener(gyro_feed.push)
         closers.append(gyro_source.close)
 
-    accel, accel_feed = _open_accel(cfg, clock, open_i2c, readers, arrivals) if cfg.accel.enabled else (None, None)
+    accel = accel_feed = accel_reader = None
+    if cfg.accel.enabled:
+        accel, accel_feed, accel_reader = _open_accel(cfg, clock, open_i2c, readers, arrivals)
 
     # -- filters, bridge, scheduler ---------------------------------------------------------
     filters = build_filters(cfg, modes, calibration)
@@ -523,6 +558,9 @@ def build_station(cfg: BridgeConfig, clock: Any, *, modes: list[str] | None = No
                                 cpu_affinity=tuple(s.cpu_affinity))
     scheduler = FixedRateScheduler(bridge.tick, rate_hz=s.rate_hz, clock=clock, realtime=policy)
     bridge.timing = scheduler.stats
+    if accel_reader is not None:  # the FIFO drained just before each tick (runtime/accel_drain.py)
+        drains = AccelDrainSchedule(cfg.accel.rate_hz, scheduler.period_s, lambda: scheduler.next_due_s)
+        accel_reader.period_s, accel_reader.next_wake_s = drains.period_s, drains.next_wake_s
     return Station(config=cfg, clock=clock, robot=robot, bridge=bridge, scheduler=scheduler, filters=filters,
                    encoders=encoders, gyro_feed=gyro_feed, compass_feed=compass_feed, compass=compass,
                    gyro_source=gyro_source, accel=accel, accel_feed=accel_feed, sinks=sinks, capture=capture, rig=rig,

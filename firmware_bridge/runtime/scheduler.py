@@ -81,6 +81,7 @@ class FixedRateScheduler:
         self._index = 0
         self._last_warn_s = -1e18
         self._sim_handle: TimerHandle | None = None
+        self._next_due_s: float | None = None
 
     # -- one tick, shared by both modes ----------------------------------------
     def _run_one(self, due_s: float) -> None:
@@ -118,6 +119,7 @@ class FixedRateScheduler:
         if self.phase_s is not None:  # on the grid k * period + phase, the first one a period or more away
             due = (int((due - self.phase_s) // period) + 1) * period + self.phase_s
         while not self._stop.is_set():
+            self._next_due_s = due
             remaining = due - self.clock.now()
             if remaining > 0 and self._stop.wait(remaining):
                 break
@@ -148,6 +150,14 @@ class FixedRateScheduler:
             self._thread = None
 
     @property
+    def next_due_s(self) -> float | None:
+        """The deadline of the next tick on this scheduler's clock, or None while the ticks do not run
+        (what the accelerometer's drains lead: :mod:`firmware_bridge.runtime.accel_drain`)."""
+        if self._stop.is_set():
+            return None
+        return self._next_due_s
+
+    @property
     def running(self) -> bool:
         return self._thread is not None and self._thread.is_alive()
 
@@ -164,12 +174,13 @@ class FixedRateScheduler:
         self.clock = clock
         first = clock.now() + self.period_s
         state = {"due": first}
+        self._next_due_s = first
 
         def fire() -> None:
             if self._stop.is_set():
                 return
             due = state["due"]
-            state["due"] = due + self.period_s
+            state["due"] = self._next_due_s = due + self.period_s
             self._run_one(due)
 
         self._sim_handle = clock.call_every(self.period_s, fire, first_s=first)
