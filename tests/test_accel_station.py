@@ -221,13 +221,20 @@ def test_a_capture_without_an_accel_section_replays_without_one(plain, tmp_path)
         assert result.identical_to_capture is True and replayed == records
 
 
-def test_a_real_time_daemon_run_with_the_accelerometer_replays_identically(tmp_path):
+def test_a_real_time_daemon_run_with_the_accelerometer_replays_identically(tmp_path, capsys):
     cfg = _accel_config()
     cfg = cfg.replace(gyro=dataclasses.replace(cfg.gyro, null_calibration_s=0.3))
     out, cap = tmp_path / "live.jsonl", tmp_path / "live.pcapng"
-    assert run_daemon(cfg, duration_s=3.0, out=str(out), capture_path=str(cap), install_signals=False) == 0
+    assert run_daemon(cfg, duration_s=3.0, out=str(out), capture_path=str(cap), install_signals=False,
+                      status_json=True) == 0
     live = [json.loads(line) for line in out.read_text().splitlines()]
     assert live and live[-1]["health"]["accel"] == "ok"
+    # the final status carries the driver's counts: 100 Hz in whole drains, none lost
+    (final,) = [json.loads(line) for line in capsys.readouterr().err.splitlines()
+                if line.startswith("{") and '"final": true' in line]
+    a = final["status"]["accel"]
+    assert a["configured"] == 1 and a["ok"] == final["status"]["feeds"]["accel"]["received"] > 200
+    assert a.get("overruns", 0) == 0 and a.get("samples_lost", 0) == 0 and a.get("bad_data", 0) == 0
     ticks = [r.payload for r in read_capture(cap) if isinstance(r.payload, dict) and r.payload.get("kind") == "tick"]
     assert sum("acc" in e for e in ticks) > 10
     replayed: list[dict] = []

@@ -131,6 +131,8 @@ def status_snapshot(station: Station, sinks: SinkSet, started_s: float, passthro
     if station.gyro_source is not None:
         st = station.gyro_source.stats
         out["gyro"] = {k: v for k, v in vars(st).items() if isinstance(v, int | float)}
+    if station.accel is not None:  # the ADXL345 driver's counts: drains, samples, overruns, drops by reason
+        out["accel"] = dict(station.accel.stats)
     if station.capture is not None:
         out["capture"] = station.capture.stats()
     if passthrough is not None:
