@@ -67,6 +67,17 @@ def test_replay_of_a_simulated_run_is_identical_to_it(live_i2c, mode):
     assert result.stats["i2c_mismatches"] == 0 and result.stats["bad_records"] == 0
 
 
+def test_a_replay_with_other_modes_says_so_and_compares_nothing(live_i2c):
+    path, live, _ = live_i2c
+    replayed: list[dict] = []
+    result = replay_capture(path, default_config(), modes=["ogc"], on_record=replayed.append)
+    # the capture's digests are of the four modes' records: one mode's cannot match them
+    assert result.identical_to_capture is None and result.ticks_compared == 0 and result.ticks > 500
+    (warning,) = [w for w in result.warnings if "recorded with modes" in w]
+    assert "ogc,og,gyro,odometry" in warning and "--modes ogc,og,gyro,odometry" in warning
+    assert replayed == [r for r in live if r["mode"] == "ogc"]  # its records are still the live run's
+
+
 def test_replay_of_a_can_gyro_run_is_identical_to_it(tmp_path):
     path, live, cfg = _live(tmp_path, "can", source="can-adc", transport="emu:can")
     replayed: list[dict] = []

@@ -192,6 +192,7 @@ class CaptureReplay:
             raise CaptureError(f"mode {wanting[0]} needs the accelerometer, and this capture has none "
                                "(recorded without [accel] enabled)", path=self.path)
         self.clock, self.openers = SimClock(), ReplayOpeners()
+        self._compare = True  # False once the capture says its ticks digest other modes' records
         try:
             self.station = build_station(self.cfg, self.clock, modes=modes or [cfg.filter.mode],
                                          openers=self.openers, on_record=self._out)
@@ -228,13 +229,21 @@ class CaptureReplay:
             res.ticks += 1
             if res.first_tick_s is None:
                 res.first_tick_s = inputs.now_s
-            if isinstance(ev.get("est"), str):
+            if isinstance(ev.get("est"), str) and self._compare:
                 res.ticks_compared += 1
                 res.ticks_differing += ev["est"] != records_digest(records)
         elif kind == "link":  # the driver changed state here (a timeout, a failed port): run it here
             if ev.get("state") == "lost" and ev.get("transport_closed") is True:
                 self.openers.stream.fail_next_read()
             st.robot.service()
+        elif kind == "modes":  # the live run's modes: its digests are of their records
+            recorded = ev.get("modes")
+            if isinstance(recorded, list) and recorded != st.modes and self._compare:
+                self._compare = False
+                shown = ",".join(str(m) for m in recorded)
+                res.warnings.append(f"{self.path}: recorded with modes {shown}, replayed with "
+                                    f"{','.join(st.modes)}: the records are not compared with the capture's "
+                                    f"(--modes {shown} compares them)")
         elif kind == "startup" and st.startup is None:
             st.apply_startup(StartupCalibration.from_event(ev))
         elif kind == "stop":

@@ -55,6 +55,8 @@ def summary_of(path: str, result: Any) -> dict[str, Any]:
 def _verdict(result: Any) -> str:
     same = result.identical_to_capture
     if same is None:
+        if any("recorded with modes" in w for w in result.warnings):
+            return "not compared: other modes than the capture's (warning below)"
         return "nothing recorded to compare with"
     if same:
         return f"identical to the capture on all {result.ticks_compared} ticks"

@@ -19,6 +19,7 @@ from; every tick records its inputs and a digest of its records::
      "config": {"robot": ..., "filter": ...}, "versions": {...}}     config sections that change estimates
     {"kind": "readers", "clock_ns": ...}                             the device readers start
     {"kind": "startup", ...}                                         StartupCalibration (runtime/startup.py)
+    {"kind": "modes", "modes": ["ogc"]}                              the modes whose records the ticks digest
     {"kind": "tick", ...}                                            TickInputs + records digest
                                                                      (runtime/tick_inputs.py)
     {"kind": "health", "device": "gyro", "state": "stale"}          each change
@@ -155,6 +156,7 @@ class CaptureSession:
         if self._station is station:
             return
         self._station = station
+        self.event({"kind": "modes", "modes": list(station.modes)})
         station.bridge.tick_listeners.append(self._on_tick)
 
     def _on_tick(self, inputs: TickInputs, records: list[dict[str, Any]]) -> None:
