@@ -98,9 +98,11 @@ def test_every_fused_tick_carries_the_accelerometer_over_its_encoder_interval(lo
     for t in fused:
         a, inc = t.accel, t.increment
         assert (a.t0_s, a.t1_s) == (inc.t0_s, inc.t1_s)
-        # 100 Hz over an encoder interval of ~0.1 s; the last sample at most one poll (20 ms) + 10 ms short of t1
+        # 100 Hz over an encoder interval of ~0.1 s. The last sample's signal instant is its stamp less
+        # 5 ms, and the newest stamp is the drain's time, 11.13 ms before the tick (t1 is not after it):
+        # at most 16.13 ms short of t1
         assert 8 <= a.samples <= 12 and inc.t0_s < a.first_s <= a.last_s <= inc.t1_s
-        assert inc.t1_s - a.last_s <= 0.03
+        assert inc.t1_s - a.last_s <= 0.002 + 11 * 0.00083 + 0.005 + 1e-9
     # consecutive intervals tile the time: no sample counted twice or left out
     assert all(b.accel.t0_s == a.accel.t1_s for a, b in zip(fused, fused[1:]))
 
