@@ -73,6 +73,7 @@ def test_a_replay_with_other_modes_says_so_and_compares_nothing(live_i2c):
     result = replay_capture(path, default_config(), modes=["ogc"], on_record=replayed.append)
     # the capture's digests are of the four modes' records: one mode's cannot match them
     assert result.identical_to_capture is None and result.ticks_compared == 0 and result.ticks > 500
+    assert result.other_modes
     (warning,) = [w for w in result.warnings if "recorded with modes" in w]
     assert "ogc,og,gyro,odometry" in warning and "--modes ogc,og,gyro,odometry" in warning
     assert replayed == [r for r in live if r["mode"] == "ogc"]  # its records are still the live run's

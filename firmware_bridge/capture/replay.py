@@ -192,7 +192,6 @@ class CaptureReplay:
             raise CaptureError(f"mode {wanting[0]} needs the accelerometer, and this capture has none "
                                "(recorded without [accel] enabled)", path=self.path)
         self.clock, self.openers = SimClock(), ReplayOpeners()
-        self._compare = True  # False once the capture says its ticks digest other modes' records
         try:
             self.station = build_station(self.cfg, self.clock, modes=modes or [cfg.filter.mode],
                                          openers=self.openers, on_record=self._out)
@@ -229,7 +228,7 @@ class CaptureReplay:
             res.ticks += 1
             if res.first_tick_s is None:
                 res.first_tick_s = inputs.now_s
-            if isinstance(ev.get("est"), str) and self._compare:
+            if isinstance(ev.get("est"), str) and not res.other_modes:
                 res.ticks_compared += 1
                 res.ticks_differing += ev["est"] != records_digest(records)
         elif kind == "link":  # the driver changed state here (a timeout, a failed port): run it here
@@ -238,8 +237,8 @@ class CaptureReplay:
             st.robot.service()
         elif kind == "modes":  # the live run's modes: its digests are of their records
             recorded = ev.get("modes")
-            if isinstance(recorded, list) and recorded != st.modes and self._compare:
-                self._compare = False
+            if isinstance(recorded, list) and recorded != st.modes and not res.other_modes:
+                res.other_modes = True
                 shown = ",".join(str(m) for m in recorded)
                 res.warnings.append(f"{self.path}: recorded with modes {shown}, replayed with "
                                     f"{','.join(st.modes)}: the records are not compared with the capture's "

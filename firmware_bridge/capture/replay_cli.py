@@ -55,7 +55,7 @@ def summary_of(path: str, result: Any) -> dict[str, Any]:
 def _verdict(result: Any) -> str:
     same = result.identical_to_capture
     if same is None:
-        if any("recorded with modes" in w for w in result.warnings):
+        if result.other_modes:
             return "not compared: other modes than the capture's (warning below)"
         return "nothing recorded to compare with"
     if same:

@@ -25,6 +25,8 @@ class ReplayResult:
     recomputed: bool = True  # tick inputs recomputed from the bytes (False: the recorded inputs were used)
     ticks_compared: int = 0  # ticks whose records were checked against the capture's digest
     ticks_differing: int = 0
+    #: the capture's ticks digest other modes' records than the replay's: nothing compared (a warning says which)
+    other_modes: bool = False
     #: real-time capture: |gyro integral recomputed from the bytes - the one the tick fused|, per tick
     dpsi_diffs_rad: list[float] = field(default_factory=list)
 

@@ -213,9 +213,7 @@ class Station:
             self.compass.heading_offset_deg = startup.compass_offset_deg
         self.calibration = startup.calibration
         filters = build_filters(self.config, self.modes, startup.calibration)
-        if startup.gyro_bias_prior is not None:
-            for f in filters.values():
-                f.set_gyro_bias_prior(*startup.gyro_bias_prior)
+        startup.prime(filters.values())
         self.filters.clear()
         self.filters.update(filters)
         self.bridge.filters = self.filters
@@ -560,7 +558,7 @@ def build_station(cfg: BridgeConfig, clock: Any, *, modes: list[str] | None = No
     bridge.timing = scheduler.stats
     if accel_reader is not None:  # the FIFO drained just before each tick (runtime/accel_drain.py)
         drains = AccelDrainSchedule(cfg.accel.rate_hz, scheduler.period_s, lambda: scheduler.next_due_s)
-        accel_reader.period_s, accel_reader.next_wake_s = drains.period_s, drains.next_wake_s
+        accel_reader.next_wake_s = drains.next_wake_s
     return Station(config=cfg, clock=clock, robot=robot, bridge=bridge, scheduler=scheduler, filters=filters,
                    encoders=encoders, gyro_feed=gyro_feed, compass_feed=compass_feed, compass=compass,
                    gyro_source=gyro_source, accel=accel, accel_feed=accel_feed, sinks=sinks, capture=capture, rig=rig,

@@ -17,7 +17,7 @@ event at the start of the capture (they are needed to build the station).
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 from typing import Any
 
@@ -35,6 +35,13 @@ class StartupCalibration:
     gyro_null_v: float | None = None  # the gyro's output at rest, measured at standstill
     compass_offset_deg: float | None = None  # bearing that means heading 0
     gyro_bias_prior: tuple[float, float] | None = None  # (bias rad/s, variance rad^2/s^2) after the null
+
+    def prime(self, filters: Iterable[Any]) -> None:
+        """Give each filter (an ``IndirectKalmanFilter`` or a ``BatchedIKF``, built from :attr:`calibration`)
+        the gyro-bias prior of the standstill null, when there is one: how a station starts its filters."""
+        if self.gyro_bias_prior is not None:
+            for f in filters:
+                f.set_gyro_bias_prior(*self.gyro_bias_prior)
 
     def to_event(self, clock_ns: int) -> dict[str, Any]:
         return {"kind": "startup", "clock_ns": clock_ns,

@@ -38,6 +38,7 @@ import numpy as np
 
 from firmware_bridge.config import BridgeConfig
 from firmware_bridge.estimation.batched import UPDATE_CODES, BatchedIKF
+from firmware_bridge.estimation.calibration import Calibration
 from firmware_bridge.estimation.ikf import IndirectKalmanFilter, layout_for
 from firmware_bridge.estimation.noise import NoiseConfig
 from firmware_bridge.runtime.assembly import filter_config_from
@@ -49,28 +50,26 @@ __all__ = ["BatchedStepper", "FilterStepper", "batched_filters", "single_filters
 _CODE = {name: np.int8(i) for i, name in enumerate(UPDATE_CODES)}
 
 
+def _calibration(startup: StartupCalibration | None) -> Calibration | None:
+    return startup.calibration if startup is not None else None
+
+
 def batched_filters(cfg: BridgeConfig, mode: str, noises: Sequence[NoiseConfig],
                     startup: StartupCalibration | None) -> BatchedIKF:
     """One filter per setting, started as the station starts its filters."""
-    fc = filter_config_from(cfg, mode)
-    calibration = startup.calibration if startup is not None else None
-    f = BatchedIKF(len(noises), fc, calibration=calibration, noise=list(noises))
-    if startup is not None and startup.gyro_bias_prior is not None:
-        f.set_gyro_bias_prior(*startup.gyro_bias_prior)
+    f = BatchedIKF(len(noises), filter_config_from(cfg, mode), calibration=_calibration(startup), noise=list(noises))
+    if startup is not None:
+        startup.prime([f])
     return f
 
 
 def single_filters(cfg: BridgeConfig, mode: str, noises: Sequence[NoiseConfig],
                    startup: StartupCalibration | None) -> list[IndirectKalmanFilter]:
     """One :class:`IndirectKalmanFilter` per setting, started as the station starts its filters."""
-    fc = filter_config_from(cfg, mode)
-    calibration = startup.calibration if startup is not None else None
-    out = []
-    for nz in noises:
-        f = IndirectKalmanFilter(dataclasses.replace(fc, noise=nz), calibration=calibration)
-        if startup is not None and startup.gyro_bias_prior is not None:
-            f.set_gyro_bias_prior(*startup.gyro_bias_prior)
-        out.append(f)
+    fc, calibration = filter_config_from(cfg, mode), _calibration(startup)
+    out = [IndirectKalmanFilter(dataclasses.replace(fc, noise=nz), calibration=calibration) for nz in noises]
+    if startup is not None:
+        startup.prime(out)
     return out
 
 
@@ -78,8 +77,7 @@ def stepper_for(cfg: BridgeConfig, mode: str, noises: Sequence[NoiseConfig],
                 startup: StartupCalibration | None) -> BatchedStepper | FilterStepper:
     """The batched stepper when ``mode``'s state layout is the nine states, else the per-filter one
     (decided by ``layout_for(...).extended``, not by the mode's name)."""
-    calibration = startup.calibration if startup is not None else None
-    if layout_for(filter_config_from(cfg, mode), calibration).extended:
+    if layout_for(filter_config_from(cfg, mode), _calibration(startup)).extended:
         return FilterStepper(single_filters(cfg, mode, noises, startup))
     return BatchedStepper(batched_filters(cfg, mode, noises, startup))
 
