@@ -30,7 +30,16 @@ ap.add_argument("--filt", default="", help="FilterConfig field overrides JSON")
 args = ap.parse_args()
 EMU = json.loads(args.emu) if args.emu else {}
 
+_PATCHED = False
+
+
 def patch():
+    # once per process: the pool's workers run many seeds, and a second wrap would apply "mul" twice
+    # (before this guard, a worker's k-th run had the factor to the k-th power)
+    global _PATCHED
+    if _PATCHED:
+        return
+    _PATCHED = True
     import emulators.world as W
     if "zero" in EMU or "set" in EMU or "mul" in EMU:
         orig = W.SystematicErrors.draw.__func__
