@@ -122,7 +122,7 @@ def build_parser() -> argparse.ArgumentParser:
                     help="the capture (.pcapng, rotated successors included) or sensor log (.csv); several "
                          "captures or folders of them: a fleet replay (one task per capture)")
     rp.add_argument("--config", metavar="FILE", help="TOML config (filter settings)")
-    rp.add_argument("--modes", type=A.modes, metavar="M,M", help="modes to run (default: the config's mode)")
+    rp.add_argument("--modes", type=A.modes, metavar="M,M", help="modes to run (default: a capture's recorded modes, else the config's mode)")
     rp.add_argument("--out", metavar="FILE.jsonl | DIR",
                     help="estimates in the daemon's JSON-lines schema ('-' = stdout); its folder must exist. "
                          "Fleet replay: a folder (created; its parent must exist) for one CAPTURE.jsonl each")

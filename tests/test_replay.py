@@ -79,6 +79,45 @@ def test_a_replay_with_other_modes_says_so_and_compares_nothing(live_i2c):
     assert replayed == [r for r in live if r["mode"] == "ogc"]  # its records are still the live run's
 
 
+def test_a_replay_without_modes_replays_the_recorded_ones(live_i2c):
+    """No --modes: the capture's own modes (its ``modes`` event), not the given config's single mode."""
+    path, live, _ = live_i2c
+    cfg = default_config()
+    assert cfg.filter.mode == "ogc"  # one of the capture's four: alone it would compare nothing
+    replayed: list[dict] = []
+    result = replay_capture(path, cfg, on_record=replayed.append)
+    assert not result.other_modes and result.identical_to_capture is True and result.ticks_compared > 500
+    assert replayed == live
+
+
+def _edited(path: Path, tmp: Path, old: bytes, new: bytes) -> Path:
+    """A copy of the capture with one event's JSON text changed in place (same length: pcapng blocks stay whole)."""
+    raw = path.read_bytes()
+    assert raw.count(old) == 1 and len(old) == len(new)
+    out = tmp / path.name
+    out.write_bytes(raw.replace(old, new))
+    return out
+
+
+@pytest.mark.parametrize("old, new", [
+    (b'{"kind":"modes"', b'{"kind":"xodes"'),  # a capture from before the bridge recorded its modes
+    (b'"modes":["ogc","og","gyro"', b'"modes":["ogc","og","gyrx"'),  # a mode this build does not know
+], ids=["no-modes-event", "unknown-mode"])
+def test_a_capture_without_usable_recorded_modes_replays_the_config_mode(live_i2c, tmp_path, old, new):
+    path, live, _ = live_i2c
+    edited = _edited(path, tmp_path, old, new)
+    replayed: list[dict] = []
+    result = replay_capture(edited, default_config(), on_record=replayed.append)
+    assert {r["mode"] for r in replayed} == {"ogc"}  # the config's mode
+    assert replayed == [r for r in live if r["mode"] == "ogc"]
+    # without the event nothing says the digests are of other modes: they are compared, and differ;
+    # with an unreadable list the replay still knows they are not its own
+    if old.startswith(b'{"kind"'):
+        assert result.identical_to_capture is False and not result.other_modes
+    else:
+        assert result.other_modes and result.identical_to_capture is None
+
+
 def test_replay_of_a_can_gyro_run_is_identical_to_it(tmp_path):
     path, live, cfg = _live(tmp_path, "can", source="can-adc", transport="emu:can")
     replayed: list[dict] = []

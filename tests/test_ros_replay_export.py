@@ -68,3 +68,16 @@ def test_capture_export_writes_the_same_file_content_as_replay(files):
             assert len(exp[topic]) == len(rep[topic])
             continue
         assert [(t, raw) for t, raw, _ in exp[topic]] == [(t, raw) for t, raw, _ in rep[topic]], topic
+
+
+def test_without_modes_replay_and_export_run_the_modes_the_capture_recorded(tmp_path, capsys):
+    cap, exp = tmp_path / "two.pcapng", tmp_path / "two.mcap"
+    assert main(["-q", "simulate", "--route", "rectangle", "--modes", "og,ogc", "--seed", "3",
+                 "--capture", str(cap), "--out", str(tmp_path / "sim")]) == 0
+    capsys.readouterr()
+    assert main(["-q", "replay", str(cap), "--json", "--no-progress"]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["identical_to_capture"] is True and set(summary["final"]) == {"og", "ogc"}
+    assert main(["-q", "capture", "export", str(cap), "--mcap", str(exp)]) == 0
+    topics = _read(exp)
+    assert len(topics["/odom/og"]) == len(topics["/odom/ogc"]) > 500

@@ -119,12 +119,15 @@ def export_csv(capture_path: str | os.PathLike[str], out_csv: str | os.PathLike[
 def export_mcap(capture_path: str | os.PathLike[str], out_mcap: str, cfg: Any,
                 modes: list[str] | None = None) -> int:
     """The capture as ROS 2 messages in MCAP: the estimates recomputed through the replay path, plus the
-    raw samples (:mod:`firmware_bridge.ros.capture`). Returns the number of messages written."""
+    raw samples (:mod:`firmware_bridge.ros.capture`), for ``modes``, else the modes the capture recorded,
+    else the config's mode (as ``replay``). Returns the number of messages written."""
+    from firmware_bridge.capture.session import recorded_modes
     from firmware_bridge.ros.attach import build_ros_sinks
     from firmware_bridge.ros.capture import replay_into_sinks
     from firmware_bridge.runtime.sinks import SinkSet
 
-    ros = build_ros_sinks(cfg, modes=modes or [cfg.filter.mode], mcap=out_mcap, foxglove="")
+    modes = modes or recorded_modes(capture_path) or [cfg.filter.mode]
+    ros = build_ros_sinks(cfg, modes=modes, mcap=out_mcap, foxglove="")
     sinks = SinkSet(ros, threaded=False)
     try:
         replay_into_sinks(capture_path, cfg, sinks, modes=modes)

@@ -43,7 +43,7 @@ from firmware_bridge.runtime.tick_inputs import TickInputs, inputs_to_event, rec
 from firmware_bridge.transport.base import ByteStream
 
 __all__ = ["CaptureSession", "EVENTS_INTERFACE", "RECORDED_SECTIONS", "recorded_config", "device_config",
-           "first_session"]
+           "first_session", "recorded_modes"]
 
 log = logging.getLogger(__name__)
 
@@ -90,6 +90,32 @@ def first_session(path: str | Path) -> dict[str, Any] | None:
             return {**rec.payload, "_t_ns": rec.t_ns}
         if i > 16:
             break
+    return None
+
+
+def recorded_modes(path: str | Path) -> list[str] | None:
+    """The modes the live run digested in its ticks (its ``modes`` event, written before the first tick),
+    or None: a capture made before the bridge recorded them, one whose ticks never started, a list naming
+    a mode this build does not know, or a file unreadable before that event (the replay itself then
+    reports the damage where it is)."""
+    from firmware_bridge.config import FUSION_MODES
+
+    try:
+        for rec in read_capture(path):
+            payload = rec.payload
+            if not isinstance(payload, dict):
+                continue
+            kind = payload.get("kind")
+            if kind == "modes":
+                modes = payload.get("modes")
+                if (isinstance(modes, list) and modes and len(set(modes)) == len(modes)
+                        and all(isinstance(m, str) and m in FUSION_MODES for m in modes)):
+                    return list(modes)
+                return None
+            if kind == "tick":
+                return None
+    except (CaptureError, OSError):
+        return None
     return None
 
 
