@@ -87,6 +87,18 @@ def _four_std_deg(v: list[float]) -> str | None:
     return _four_deg(v) or (None if min(v) > 0 else "sigmas must be > 0")
 
 
+def _auto_or_range(lo: float, hi: float):
+    """"auto", or a number in (lo, hi]."""
+    in_range = _range(lo, hi, open_lo=True)
+
+    def check(v: Any) -> str | None:
+        if isinstance(v, str):
+            return None if v == "auto" else 'must be a number or "auto"'
+        problem = in_range(v)
+        return None if problem is None else f'{problem} (or "auto")'
+    return check
+
+
 def _opt(check):
     return {"check": check}
 
@@ -171,8 +183,10 @@ class FilterSection:
                                                metadata=_opt(_four_deg))
     compass_deviation_std_deg: list[float] = field(default_factory=lambda: [1.22, 1.22, 0.5, 0.5],
                                                    metadata=_opt(_four_std_deg))
-    # ogcd: sigma of the compass offset's error (a captured offset: the mean of the standstill readings)
-    compass_offset_error_std_deg: float = field(default=0.3, metadata=_opt(_range(0, 30, open_lo=True)))
+    # ogcd, ogc: sigma of the compass offset's error (deg). "auto": a captured offset is the mean of the
+    # readings at standstill, so its error is the module's white noise over sqrt(their number)
+    # (runtime/assembly.py: compass_offset_error_std_deg); a configured offset's, 0.3 (set its accuracy)
+    compass_offset_error_std_deg: float | str = field(default="auto", metadata=_opt(_auto_or_range(0, 30)))
     # ogc, ogca: the compass deviation they do not learn, carried as consider states ("consider", with ogcd's prior
     # above) or the nine-state filter's dwell rule ("dwell": tune's batched filter, the last round's ogc)
     unlearnt_deviation: str = field(default="consider", metadata=_opt(_choice("consider", "dwell")))

@@ -298,10 +298,34 @@ def test_a_replay_of_an_ogcd_run_is_identical_to_it(tmp_path):
 
 @pytest.mark.parametrize("key, value", [("compass_deviation_deg", [1.0, 2.0]),
                                         ("compass_deviation_std_deg", [1.0, 1.0, 0.0, 1.0]),
-                                        ("compass_offset_error_std_deg", -1.0)])
+                                        ("compass_offset_error_std_deg", -1.0),
+                                        ("compass_offset_error_std_deg", "captured")])
 def test_bad_deviation_prior_keys_are_config_errors_naming_the_key(key, value):
     from firmware_bridge.config import parse_config
 
     with pytest.raises(ConfigError) as info:
         parse_config({"filter": {key: value}}, "bridge.toml")
     assert info.value.key == f"filter.{key}"
+
+
+@pytest.mark.parametrize("sections, expected_deg", [
+    ({}, 1.0 / math.sqrt(20.0)),  # 2 s of standstill at 10 Hz: the mean of 20 readings of 1 deg
+    ({"gyro": {"null_calibration_s": 8.0}}, 1.0 / math.sqrt(80.0)),
+    ({"gyro": {"null_calibration_s": 0.0}}, 1.0),  # no standstill: the driver's first reading
+    ({"filter": {"noise": {"compass_residual_std_deg": 2.0}}}, 2.0 / math.sqrt(20.0)),
+    # readings correlated over 0.4 s (2 tau / period = 8): 20 of them count as 2.5
+    ({"filter": {"noise": {"compass_residual_correlation_time_s": 0.4}}}, 1.0 / math.sqrt(2.5)),
+    ({"filter": {"compass_offset_error_std_deg": 0.7}}, 0.7),  # a number is taken as given
+    ({"compass": {"heading_offset_deg": 12.0}}, 0.3),  # a configured offset: its accuracy, not the standstill's
+])
+def test_the_captured_offsets_error_is_the_standstill_means_noise(sections, expected_deg):
+    """``compass_offset_error_std_deg = "auto"``: the prior of ``a`` is what the start-up's averaging leaves."""
+    from firmware_bridge.config import parse_config
+    from firmware_bridge.runtime.assembly import filter_config_from
+
+    base = {"filter": {"compass_offset_error_std_deg": "auto"}}
+    for name, section in sections.items():
+        base[name] = {**base.get(name, {}), **section}
+    cfg = parse_config(base, "bridge.toml")
+    for mode in ("ogc", "ogcd"):
+        assert math.degrees(filter_config_from(cfg, mode).compass_offset_error_std_rad) == pytest.approx(expected_deg)

@@ -98,8 +98,9 @@ UNLEARNT_DEVIATION = ("consider", "dwell")
 #: prior is what it allows for all run long: a wider one (1.5, 1.5, 1.0, 1.0 before) left ogc conservative
 #: at the end of the rectangle (pose NEES 2.29 below the 50-run band's 2.36; 2.43 with these, seeds 401-450)
 DEVIATION_PRIOR_STD_DEG = (1.22, 1.22, 0.5, 0.5)
-#: prior sigma of the compass offset's error a (deg): a captured offset is the mean of the readings at
-#: standstill (20 readings of 1 deg noise: 0.22 deg); a configured offset's is its accuracy
+#: prior sigma of the compass offset's error a (deg) when nothing derives it: a configured offset's accuracy
+#: (unknown; 0.3). A captured offset is the mean of the readings at standstill, whose error the station
+#: derives from their number (runtime/assembly.py, compass_offset_error_std_deg: 20 readings of 1 deg, 0.22)
 OFFSET_ERROR_STD_DEG = 0.3
 # rows 0, 1, 2, 6 of C from (c0, c1, c2, c6, 0, 0): gather indices for a 9-vector
 _C_ORDER = np.array([0, 1, 2, 4, 4, 4, 3, 5, 5])

@@ -48,7 +48,7 @@ from firmware_bridge.devices.pioneer import PioneerRobot, robot_options
 from firmware_bridge.devices.samples import EncoderSample, LinkEvent
 from firmware_bridge.errors import BridgeError
 from firmware_bridge.estimation.calibration import Calibration
-from firmware_bridge.estimation.ikf import FilterConfig, IndirectKalmanFilter
+from firmware_bridge.estimation.ikf import OFFSET_ERROR_STD_DEG, FilterConfig, IndirectKalmanFilter
 from firmware_bridge.estimation.noise import NoiseConfig
 from firmware_bridge.runtime.accel_drain import STARTUP_PERIOD_S, AccelDrainSchedule
 from firmware_bridge.runtime.accel_feed import AccelFeed, default_accel_delay_s
@@ -63,7 +63,8 @@ from firmware_bridge.transport.registry import TransportOpeners, UrlOpeners
 
 log = logging.getLogger(__name__)
 
-__all__ = ["Station", "build_station", "build_filters", "filter_config_from", "NULL_WANDER_RAD_S", "TransportTaps"]
+__all__ = ["Station", "build_station", "build_filters", "filter_config_from", "compass_offset_error_std_deg",
+           "NULL_WANDER_RAD_S", "TransportTaps"]
 
 #: residual gyro-null uncertainty after a standstill calibration, beyond the mean's standard
 #: error (an assumption: about 0.002 deg/s of slow wander over a run; CRS03 bias stability is a documented gap)
@@ -83,6 +84,32 @@ class TransportTaps(Protocol):
     def wrap_can(self, bus: Any, name: str) -> Any: ...
 
 
+def compass_offset_error_std_deg(cfg: BridgeConfig, noise: NoiseConfig) -> float:
+    """The sigma of the compass offset's error ``a`` (deg), the prior of ogcd's and ogc's state ``a``.
+
+    ``[filter] compass_offset_error_std_deg`` when it is a number. ``"auto"`` (the default): an offset
+    captured at the start (``[compass] heading_offset_deg = "auto"``) is the circular mean of the readings
+    taken over the standstill (``Station.calibrate_gyro_null``: ``[gyro] null_calibration_s`` at the
+    compass's ``period_s``; without a standstill the driver's first reading, one), so its error is the
+    module's white noise (``compass_residual_std_deg``, the figure ogcd fuses each reading with, inflated as
+    ogcd inflates it for ``compass_residual_correlation_time_s``) over the square root of their number:
+    20 readings of 1 deg, 0.224 deg. It was 0.3 deg whatever the standstill (twice the variance of 0.22 for
+    the default's 20 readings: ``a`` is learnt at the start heading only, so the prior stays in the
+    heading's variance all run; ogc's and ogcd's pose NEES on 100 runs per route sat below 3 on every route,
+    docs/compass-deviation.md). A configured offset's is its accuracy, which the config does not know:
+    ``ikf.OFFSET_ERROR_STD_DEG``.
+    """
+    value = cfg.filter.compass_offset_error_std_deg
+    if not isinstance(value, str):
+        return float(value)
+    if cfg.compass.heading_offset_deg != "auto":
+        return OFFSET_ERROR_STD_DEG
+    period = cfg.compass.period_s
+    readings = max(1, int(round(cfg.gyro.null_calibration_s / period)))
+    inflation = max(1.0, 2.0 * noise.compass_residual_correlation_time_s / period)
+    return noise.compass_residual_std_deg * math.sqrt(inflation / readings)
+
+
 def filter_config_from(cfg: BridgeConfig, mode: str) -> FilterConfig:
     noise = NoiseConfig(**cfg.filter.noise) if cfg.filter.noise else NoiseConfig()
     offset = cfg.compass.heading_offset_deg
@@ -94,7 +121,7 @@ def filter_config_from(cfg: BridgeConfig, mode: str) -> FilterConfig:
                         compass_deviation_prior_rad=tuple(math.radians(v) for v in cfg.filter.compass_deviation_deg),
                         compass_deviation_prior_std_rad=tuple(math.radians(v)
                                                               for v in cfg.filter.compass_deviation_std_deg),
-                        compass_offset_error_std_rad=math.radians(cfg.filter.compass_offset_error_std_deg),
+                        compass_offset_error_std_rad=math.radians(compass_offset_error_std_deg(cfg, noise)),
                         compass_offset_captured=offset == "auto",
                         compass_offset_deg=0.0 if isinstance(offset, str) else float(offset),
                         # update C (oga, ogca; estimation/accel_update.py): its gate, where the sensor sits
