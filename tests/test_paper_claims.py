@@ -133,8 +133,8 @@ def test_ogc_final_pose_nees_inside_the_95_percent_band(campaign):
 
 @pytest.mark.parametrize("mode", ["odometry", "gyro", "og"])
 def test_other_modes_are_not_overconfident(campaign, mode):
-    """At the end of the route, measured (seeds 401-450): odometry 3.06 inside the band; og 2.26 and gyro
-    1.82 *below* it (conservative). The route is closed: errors that close with it (a rectangle
+    """At the end of the route, measured (seeds 401-450, the seventh stop): odometry 3.06 and gyro 2.70
+    inside the band; og 2.35 *below* it (conservative). The route is closed: errors that close with it (a rectangle
     scaled by a common-mode encoder error still ends at its start) count in P but not in the final
     error. None is above the band; halfway round every mode is inside (next test)."""
     lo, hi = chi2_mean_bounds(3, N_RUNS)
@@ -144,7 +144,8 @@ def test_other_modes_are_not_overconfident(campaign, mode):
 
 @pytest.mark.parametrize("mode", ["odometry", "gyro", "og", "ogc", "ogcd"])
 def test_pose_nees_halfway_round_is_inside_the_band(campaign, mode):
-    """Measured (seeds 401-450): odometry 3.14, gyro 2.37, og 2.83, ogc 2.82, ogcd 2.62 in [2.36, 3.72]."""
+    """Measured (seeds 401-450, the seventh stop): odometry 3.14, gyro 2.69, og 2.93, ogc 3.08, ogcd 2.75
+    in [2.36, 3.72]."""
     lo, hi = chi2_mean_bounds(3, N_RUNS)
     nees = np.array([r.metrics[mode]["nees_mid"] for r in campaign["results"]])
     assert lo <= nees.mean() <= hi, f"{mode}: mid-route NEES {nees.mean():.2f} outside [{lo:.2f}, {hi:.2f}]"
@@ -204,8 +205,9 @@ def test_common_mode_scale_against_wheelbase_keeps_its_variance(campaign, mode):
 
 
 def test_ogcd_is_consistent_and_ends_closest(campaign):
-    """The compass deviation learnt (mode ogcd, docs/compass-deviation.md): measured (seeds 401-450) its final
-    NEES 2.52 in [2.36, 3.72], median final error 0.7 cm against ogc's 2.2 and og's 2.7."""
+    """The compass deviation learnt (mode ogcd, docs/compass-deviation.md): measured (seeds 401-450, the
+    seventh stop) its final NEES 2.48 in [2.36, 3.72] (ogc's 2.69), median final error 0.7 cm against ogc's
+    1.0 and og's 2.7."""
     lo, hi = chi2_mean_bounds(3, N_RUNS)
     nees = np.array([r.metrics["ogcd"]["nees"] for r in campaign["results"]])
     assert lo <= nees.mean() <= hi, f"ogcd: average NEES {nees.mean():.2f} outside [{lo:.2f}, {hi:.2f}]"

@@ -4,9 +4,10 @@ Per route, N full-stack runs (seeds 401 .. 400+N, Table 1 errors drawn per seed,
 and bumps on; all fused modes on the same sensor stream), asserted:
 
 * every fused mode's (og, ogc, ogcd) average pose NEES halfway and at the end inside
-  the two-sided 95 % band of an N-run average (measured, 8 runs: 1.77-4.81 on the three
-  short routes, 3.56-4.80 on the random one (6 runs, band [1.37, 5.25]); in the 20-run
-  benchmark 29 of 30 are inside, ogcd 2.01 at the end of the figure-eight below, README);
+  the two-sided 95 % band of an N-run average (measured at the seventh stop, 8 runs: 1.71-4.74
+  on the three short routes, 3.46-5.07 on the random one (6 runs, band [1.37, 5.25]); in the
+  20-run benchmark 28 of 30 are inside, ogcd 1.98 at the end of the figure-eight below and ogc
+  4.44 at the end of the random route above, README);
 * ogc and ogcd no worse than og in position (median final error).
 
 The rectangle is the paper-claims campaign's (tests/test_paper_claims.py, 50 runs,

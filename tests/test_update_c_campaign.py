@@ -5,13 +5,13 @@ docs/update-c.md): 8 runs of the rectangle on the slippery floor (seeds 401-408)
 ogc, ogca and oga on the same sensor stream, the accelerometer mounted at (0.10, 0, 0.05) m as the README's
 example; one slippery run (seed 405) is captured for the replay test. What is asserted is what the data show.
 With ogc and ogca carrying the compass deviation as consider states (docs/compass-deviation.md) the issue's 30 %
-holds on the slippery floor's 50 runs (ogca 1.20 against ogc 1.96 cm on seeds 401-450, 39 %; 1.09 against 1.95
-on 501-550, 44 %); on the 8 runs here it is 18 % (1.39 against 1.69 cm: an 8-run median is noisy), so the bound
-here is 10 %, and ogca nearer than ogc run by run (8 runs: -0.40 +- 0.28 cm; 50: -0.79 +- 0.13). On the slippery
-floor the filter carries the floor's slip episodes as held steps (the held slip model, ``accel_slip_rate_per_m``
-and the episodes' length and loss, the floor's own figures): ogca's NEES is inside the band (50 runs, seeds
-401-450: 2.84 halfway, 2.40 at the end against [2.36, 3.72]; on seeds 501-550 2.27 halfway, below it); ogc,
-which cannot see a slip, stays overconfident (8.3 / 9.3).
+holds on the slippery floor's 50 runs (measured at the seventh stop: ogca 1.19 against ogc 1.96 cm on seeds
+401-450, 39 %; 1.06 against 1.90 on 501-550, 44 %); on the 8 runs here it is 16 % (1.40 against 1.67 cm: an 8-run
+median is noisy), so the bound here is 10 %, and ogca nearer than ogc run by run (8 runs: -0.36 +- 0.30 cm; 50:
+-0.78 +- 0.14). On the slippery floor the filter carries the floor's slip episodes as held steps (the held slip
+model, ``accel_slip_rate_per_m`` and the episodes' length and loss, the floor's own figures): ogca's NEES is inside
+the band (50 runs, seeds 401-450: 3.06 halfway, 2.76 at the end against [2.36, 3.72]; on seeds 501-550 2.55 and
+3.03); ogc, which cannot see a slip, stays overconfident (8.6 / 9.7).
 """
 
 from __future__ import annotations
