@@ -173,14 +173,14 @@ class FixedRateScheduler:
             raise ValueError("attach_simulated needs a SimClock")
         self.clock = clock
         first = clock.now() + self.period_s
-        state = {"due": first}
         self._next_due_s = first
 
         def fire() -> None:
             if self._stop.is_set():
                 return
-            due = state["due"]
-            state["due"] = self._next_due_s = due + self.period_s
+            due = self._next_due_s
+            assert due is not None  # set above, and only ever advanced
+            self._next_due_s = due + self.period_s
             self._run_one(due)
 
         self._sim_handle = clock.call_every(self.period_s, fire, first_s=first)
