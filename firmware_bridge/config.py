@@ -55,6 +55,8 @@ def _choice(*values: str):
 
 def _range(lo: float | None = None, hi: float | None = None, *, open_lo: bool = False):
     def check(v: Any) -> str | None:
+        if not math.isfinite(v):  # TOML has nan and inf; no figure here is either
+            return "must be a finite number"
         if lo is not None and (v <= lo if open_lo else v < lo):
             return f"must be {'>' if open_lo else '>='} {lo}"
         if hi is not None and v > hi:
@@ -370,8 +372,13 @@ def _cross_check(obj: Any, section: str, source: str) -> None:
         if obj.listen and obj.pty:
             raise ConfigError("listen and pty are exclusive: serve the application on one of them",
                               key="passthrough.pty", source=source)
-    if isinstance(obj, CompassConfig) and isinstance(obj.heading_offset_deg, str) and obj.heading_offset_deg != "auto":
-        raise ConfigError('must be a number of degrees or "auto"', key="compass.heading_offset_deg", source=source)
+    if isinstance(obj, CompassConfig):
+        offset = obj.heading_offset_deg
+        if isinstance(offset, str) and offset != "auto":
+            raise ConfigError('must be a number of degrees or "auto"', key="compass.heading_offset_deg", source=source)
+        if not isinstance(offset, str) and not math.isfinite(offset):
+            raise ConfigError(f'must be a finite number of degrees or "auto", got {offset!r}',
+                              key="compass.heading_offset_deg", source=source)
     if isinstance(obj, FilterSection):
         for gate in ("a", "b", "c"):
             threshold, prob = getattr(obj, f"gate_{gate}_chi2"), getattr(obj, f"gate_{gate}_probability")

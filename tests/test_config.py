@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import tomllib
+import types
 
 import pytest
 
@@ -44,6 +45,12 @@ def test_example_values_equal_the_schema_defaults():
     ("[filter.noise]\naccel_slip_std = -0.01\n", "filter.noise.accel_slip_std", "must be >= 0"),
     ("[filter.noise]\ngyro_arw_rad_per_rtsec = nan\n", "filter.noise.gyro_arw_rad_per_rtsec", "finite number"),
     ("[filter.noise]\naccel_slip_length_m = inf\n", "filter.noise.accel_slip_length_m", "finite number"),
+    # TOML's nan and inf in a section's own figures (they passed every range check: nan compares false)
+    ("[robot]\nticks_per_mm = nan\n", "robot.ticks_per_mm", "must be a finite number"),
+    ("[robot]\nticks_per_mm = inf\n", "robot.ticks_per_mm", "must be a finite number"),
+    ("[filter]\ncompass_offset_error_std_deg = nan\n", "filter.compass_offset_error_std_deg", "finite number"),
+    ("[compass]\nheading_offset_deg = nan\n", "compass.heading_offset_deg", "finite number of degrees"),
+    ("[compass]\nheading_offset_deg = -inf\n", "compass.heading_offset_deg", "finite number of degrees"),
     # a length of 0 divided every tick's update C (each tick failed, logged); a period of 0 failed each run
     ("[filter.noise]\naccel_slip_length_m = 0\n", "filter.noise.accel_slip_length_m", "must be > 0"),
     ("[filter.noise]\ncompass_update_period_s = 0.0\n", "filter.noise.compass_update_period_s", "must be > 0"),
@@ -63,6 +70,31 @@ def test_bad_config_names_key_and_file(tmp_path, text, key, fragment):
     msg = str(info.value)
     assert str(path) in msg and f"[{key}]" in msg and fragment in msg
     assert info.value.key == key
+
+
+def _number_keys():
+    import typing
+
+    top = typing.get_type_hints(BridgeConfig)
+    for section in dataclasses.fields(BridgeConfig):
+        cls = top[section.name]
+        if not dataclasses.is_dataclass(cls):
+            continue
+        hints = typing.get_type_hints(cls)
+        for f in dataclasses.fields(cls):
+            hint = hints[f.name]
+            if hint is float or (typing.get_origin(hint) in (typing.Union, types.UnionType) and float in typing.get_args(hint)):
+                yield section.name, f.name
+
+
+@pytest.mark.parametrize("section, key", list(_number_keys()))
+def test_no_number_key_takes_nan_or_inf(tmp_path, section, key):
+    for bad in ("nan", "inf", "-inf"):
+        path = tmp_path / "bad.toml"
+        path.write_text(f"[{section}]\n{key} = {bad}\n")
+        with pytest.raises(ConfigError) as info:
+            load_config(path)
+        assert info.value.key == f"{section}.{key}" and str(info.value).endswith(f"got {bad}")
 
 
 def test_not_toml_and_missing_file_are_clear(tmp_path):
