@@ -258,6 +258,14 @@ def _check_combinations(args: argparse.Namespace) -> None:
             except ImportError:
                 error("argument --plot: needs matplotlib, which is not installed: "
                       "pip install 'firmware-bridge[plot]'")
+            from matplotlib.backend_bases import FigureCanvasBase
+
+            formats = FigureCanvasBase.get_supported_filetypes()  # the file's suffix names the format
+            suffix = os.path.splitext(args.plot)[1].lower().lstrip(".")
+            if suffix not in formats:
+                what = f"cannot write '.{suffix}' files" if suffix else "takes the format from the suffix"
+                error(f"argument --plot: matplotlib {what}; end the name with one of "
+                      f"{', '.join('.' + f for f in sorted(formats))}")
     executor = getattr(args, "executor", None)
     if executor is not None and executor.address and getattr(args, "workers", None):
         error(f"argument --workers: the cluster at {executor} has its own workers (--workers is for local and dask)")

@@ -40,6 +40,11 @@ CASES = {
                                                 "folder 'missing' does not exist"),
     "simulate --plot without matplotlib": Case(("simulate", "--plot", "x.png"), 2, "firmware-bridge[plot]",
                                                env={"HIDE_MATPLOTLIB": "1"}),
+    # the format is the suffix's: a name matplotlib cannot write failed after every run, with a traceback
+    "simulate --plot of a format matplotlib has not": Case(("simulate", "--plot", "x.txt"), 2,
+                                                           "matplotlib cannot write '.txt' files"),
+    "simulate --plot without a suffix": Case(("simulate", "--plot", "trajectories"), 2,
+                                             "matplotlib takes the format from the suffix"),
     # the filter's figures as the run takes them: the config's own with what --floor tells (the held slip
     # model's rate from the slippery floor, the config's spread of 0) are refused before any run
     "simulate --floor slippery with a held model of no spread": Case(
