@@ -70,7 +70,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="serve it on a new pseudo-terminal instead, symlinked at LINK (without LINK: the "
                         "device path is logged); overrides [passthrough] pty")
     r.add_argument("--mcap", type=out_file, metavar="FILE.mcap", help="ROS 2 messages to an MCAP file (the ros extra)")
-    r.add_argument("--foxglove", nargs="?", const="127.0.0.1:8765", metavar="HOST:PORT",
+    r.add_argument("--foxglove", nargs="?", const="127.0.0.1:8765", type=_host_port_text, metavar="HOST:PORT",
                    help="serve the topics live over the Foxglove WebSocket protocol (default 127.0.0.1:8765; "
                         "the ros extra)")
 
@@ -83,7 +83,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="laps of the route, >= 1 (default 1; not for random and idle)")
     s.add_argument("--runs", type=A.integer(1, 100000), default=1, metavar="N",
                    help="Monte Carlo runs, >= 1 (seeds SEED .. SEED+N-1)")
-    s.add_argument("--seed", type=A.integer(), default=1, metavar="S",
+    s.add_argument("--seed", type=A.integer(0), default=1, metavar="S",
                    help="seed of the first run: its systematic errors, noise (and random route)")
     s.add_argument("--modes", type=A.modes, default=list(A.SIMULATE_MODES), metavar="M,M",
                    help="comma-separated subset of " + ",".join(MODES) + " (default: all but oga, ogca; "
@@ -147,7 +147,7 @@ def build_parser() -> argparse.ArgumentParser:
                         "(default N 5); repeat for more figures (their grid is the product)")
     t.add_argument("--sample", type=A.integer(1, 100000), metavar="K",
                    help="K seeded random settings, each figure uniform in [LO, HI], instead of the grid")
-    t.add_argument("--seed", type=A.integer(), default=1, metavar="S", help="seed of --sample (default 1)")
+    t.add_argument("--seed", type=A.integer(0), default=1, metavar="S", help="seed of --sample (default 1)")
     t.add_argument("--mode", choices=["og", "ogc", "ogcd"], default="ogc",
                    help="the filter mode the settings are scored in (default ogc: updates A and B); a mode "
                         "with block states (ogcd, and ogc unless [filter] unlearnt_deviation = \"dwell\") steps "
@@ -165,7 +165,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="listen on TCP (default 127.0.0.1:8101, as MobileSim; port 0: any free port)")
     g.add_argument("--pty", nargs="?", const="", type=_pty_link, metavar="LINK",
                    help="serve on a pseudo-terminal; prints its /dev/pts/N path (and makes a symlink LINK to it)")
-    e.add_argument("--seed", type=A.integer(), metavar="S",
+    e.add_argument("--seed", type=A.integer(0), metavar="S",
                    help="draw Table 1 systematic errors with this seed (default: ideal robot)")
 
     c = sub.add_parser("capture", help="inspect or export a capture")
@@ -220,6 +220,12 @@ def _vary(text: str) -> Any:
     from firmware_bridge.tuning.variants import vary_spec
 
     return vary_spec(text)
+
+
+def _host_port_text(text: str) -> str:
+    """``HOST:PORT`` checked as :func:`cli_args.host_port` does, kept as the text the sinks take."""
+    A.host_port(text)
+    return text
 
 
 def _pty_link(text: str) -> str:

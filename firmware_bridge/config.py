@@ -238,7 +238,7 @@ class CalibrationConfig:
 class EmulationConfig:
     route: str = field(default="rectangle", metadata=_opt(_choice(*ROUTES)))
     laps: int = field(default=1, metadata=_opt(_range(1, 10000)))
-    seed: int = 1
+    seed: int = field(default=1, metadata=_opt(_range(0)))  # numpy seeds are non-negative
     errors: str = field(default="table1", metadata=_opt(_choice("table1", "none", "paper")))
     encoder_packets: bool = True  # false: the emulated controller ignores ENCODER, as AMRISim does
     robot_model: str = "p2dx"  # SYNC2 subtype, CONFIGpac and SIP units of this model
@@ -366,6 +366,8 @@ def _cross_check(obj: Any, section: str, source: str) -> None:
             if not 1 <= len(text) <= 20 or not text.isprintable() or max(map(ord, text)) > 255:
                 raise ConfigError(f"must be 1 to 20 printable Latin-1 characters, got {text!r}",
                                   key=f"emulation.{key}", source=source)
+    if isinstance(obj, SinksConfig) and obj.foxglove:
+        _host_port(obj.foxglove, "sinks.foxglove", source)
     if isinstance(obj, PassthroughConfig):
         if obj.listen:
             _host_port(obj.listen, "passthrough.listen", source)

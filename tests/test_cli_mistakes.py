@@ -114,6 +114,17 @@ CASES = {
     "emulate --tcp port 99999": Case(("emulate", "pioneer", "--tcp", "127.0.0.1:99999"), 2,
                                      "--tcp: port must be 0..65535"),
     "emulate --tcp without a port": Case(("emulate", "pioneer", "--tcp", "127.0.0.1"), 2, "expected HOST:PORT"),
+    # numpy's seeds are non-negative: a negative one was a traceback (emulate) or every run failing (simulate)
+    "emulate --seed -1": Case(("emulate", "pioneer", "--seed", "-1"), 2, "--seed: must be an integer >= 0"),
+    "simulate --seed -1": Case(("simulate", "--seed", "-1"), 2, "--seed: must be an integer >= 0"),
+    "run with a negative emulation seed": Case(("run", "--config", "c.toml", "--duration", "1"), 2,
+                                               "[emulation.seed] must be >= 0", files={"c.toml": "[emulation]\nseed = -1\n"}),
+    # a port out of range was found only when the server bound it (exit 1)
+    "run --foxglove port 99999": Case(("run", "--foxglove", "127.0.0.1:99999", "--duration", "1"), 2,
+                                      "--foxglove: port must be 0..65535"),
+    "run with a config's foxglove without a port": Case(("run", "--config", "c.toml", "--duration", "1"), 2,
+                                                        "[sinks.foxglove] must be HOST:PORT",
+                                                        files={"c.toml": '[sinks]\nfoxglove = "localhost"\n'}),
     "emulate --tcp on a busy port": Case(("emulate", "pioneer", "--tcp", "127.0.0.1:{busy_port}"), 1,
                                          "the port is in use"),
     "emulate --pty over a file": Case(("emulate", "pioneer", "--pty", "notalink"), 2, "notalink exists and is not a symlink",
