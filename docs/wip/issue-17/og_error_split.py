@@ -7,8 +7,9 @@ Runs N full-stack runs (seeds SEED0 ..) of ROUTE on a process pool (``--workers`
 average pose NEES halfway and at the end with the band, the per-component ratios ``e_i^2 / P_ii`` and
 update A's NIS; ``--out`` pickles per run, at 20 points along the route (5 % .. 100 %, the halfway point
 as ``simulate`` takes it): the pose error, its 3x3 covariance, the true heading, the second-order part of
-the position error from the heading error (the truth's increments along the estimated heading, less the
-truth's, less the part linear in the heading error), update A's counts and the final calibration.
+the position error from the heading error (``nl2``: the truth's increments along the estimated heading,
+less the truth's, less the part linear in the heading error about the truth's heading; taken out of the
+error as ``e + nl2``, comment below), update A's counts and the final calibration.
 ``docs/compass-deviation.md`` ("og at the end of the random route") has what it measured.
 
 * ``--noise``: ``[filter] noise`` figures (estimation/noise.py), ``--filt``: other FilterConfig fields;
@@ -111,7 +112,10 @@ def one(seed):
                 "mean_turn": float(np.nanmean(na[app & turn])), "mean_straight": float(np.nanmean(na[app & ~turn])),
                 "n_turn": int((app & turn).sum())}
         # second-order part of the position error from the heading error: truth's increments along the estimated
-        # heading, less the truth's own, less the first-order (linear in the heading error) term
+        # heading, less the truth's own, less the first-order (linear in the heading error) term about the truth's
+        # heading. The filter linearises about its estimate, where the same term has the other sign
+        # (dS (u_perp d + u d^2 / 2) about the estimate, dS (u_perp d - u d^2 / 2) about the truth): what the
+        # filter's P leaves out is -nl2, and "taken out of the error" is e + nl2
         txs = np.interp(t, tt, tx); tys = np.interp(t, tt, ty); ths = np.interp(t, tt, tth)
         dsx, dsy = np.diff(txs), np.diff(tys)
         ds = np.hypot(dsx, dsy) * np.sign(np.cos(np.arctan2(dsy, dsx) - ths[1:]) + 1e-12)
