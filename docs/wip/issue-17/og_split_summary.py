@@ -29,12 +29,14 @@ for r in res:
     rows.append((r["seed"], nees(e[9], p[9]), nees(e[-1], p[-1]), nees(out[9], p[9]), nees(out[-1], p[-1]),
                  abs(r["net_rad"]), 100 * math.hypot(*nl[-1]), math.degrees(e[-1][2])))
 a = np.array(rows)
-groups = [(lo, lo + 99) for lo in range(int(a[:, 0].min()), int(a[:, 0].max()) + 1, 100)] + [(a[:, 0].min(), a[:, 0].max())]
+groups = [(lo, lo + 99) for lo in range(int(a[:, 0].min()), int(a[:, 0].max()) + 1, 100)]
+if len(groups) > 1:
+    groups.append((a[:, 0].min(), a[:, 0].max()))
 for lo, hi in groups:
     g = a[(a[:, 0] >= lo) & (a[:, 0] <= hi)]
     if len(g):
         top = np.sort(g[:, 2])[-5:].sum() / g[:, 2].sum()
-        print(f"seeds {lo:.0f}-{hi:.0f} ({len(g)} runs): halfway {g[:, 1].mean():.2f} -> {g[:, 3].mean():.2f}, "
+        print(f"seeds {g[:, 0].min():.0f}-{g[:, 0].max():.0f} ({len(g)} runs): halfway {g[:, 1].mean():.2f} -> {g[:, 3].mean():.2f}, "
               f"end {g[:, 2].mean():.2f} -> {g[:, 4].mean():.2f} (median {np.median(g[:, 2]):.2f}); five largest "
               f"{100 * top:.0f} % of the end's sum")
 print(f"end NEES against |net heading change|: correlation {np.corrcoef(a[:, 2], a[:, 5])[0, 1]:.2f}; "

@@ -19,6 +19,7 @@ moments). What it leaves out: the part of past heading errors that the current s
 (the gyro's white noise since then), and block states (``ogc``'s and ``ogcd``'s layouts have F coupling
 entries this prototype does not build: nine-state modes only).
 
+``--emu-mul`` and ``--noise`` as in og_error_split.py (``--emu '{"mul": ...}'``, ``--noise``).
 It wraps ``Propagator.predict`` and ``bridge.record_from_result`` once per process and reads the
 filter's ``P`` as each record is built.
 ``docs/compass-deviation.md`` ("og at the end of the random route") has what it measured.
@@ -38,6 +39,8 @@ ap.add_argument("n", type=int)
 ap.add_argument("--modes", default="og")
 ap.add_argument("--shift", action="store_true")
 ap.add_argument("--workers", type=int, default=2)
+ap.add_argument("--emu-mul", default="", help='JSON: Table 1 drawn errors scaled, e.g. {"gyro_scale_error": 2}')
+ap.add_argument("--noise", default="", help="JSON: [filter] noise figures (estimation/noise.py)")
 args = ap.parse_args()
 MODES = tuple(args.modes.split(","))
 _STATE: dict[int, dict[str, np.ndarray]] = {}  # per propagator (one per filter), by id
@@ -69,6 +72,19 @@ def patch() -> None:
         return out
 
     fast.Propagator.predict = predict
+    if args.emu_mul:  # as og_error_split.py's --emu '{"mul": ...}': after the draw, its random sequence kept
+        import dataclasses
+        import json
+
+        import emulators.world as world
+        factors = json.loads(args.emu_mul)
+        draw0 = world.SystematicErrors.draw.__func__
+
+        def draw(cls, rng):
+            s = draw0(cls, rng)
+            return dataclasses.replace(s, **{k: getattr(s, k) * f for k, f in factors.items()})
+
+        world.SystematicErrors.draw = classmethod(draw)
 
 
 _STATIONS: list = []  # the run's station (one run at a time per process)
@@ -99,7 +115,12 @@ def one(seed: int) -> dict[str, tuple[float, float, float]]:
     from firmware_bridge.config import default_config
     from firmware_bridge.runtime import simulate as sim
     _STATIONS.clear()
-    r = sim.simulate_run(sim.RunSpec(route=args.route, seed=seed, modes=MODES, config=default_config()),
+    cfg = default_config()
+    if args.noise:
+        import dataclasses
+        import json
+        cfg = cfg.replace(filter=dataclasses.replace(cfg.filter, noise={**cfg.filter.noise, **json.loads(args.noise)}))
+    r = sim.simulate_run(sim.RunSpec(route=args.route, seed=seed, modes=MODES, config=cfg),
                          on_station=_STATIONS.append)
     _STATE.clear()
     return {m: (r.metrics[m]["nees_mid"], r.metrics[m]["nees"], r.metrics[m]["final_error_m"]) for m in MODES}
