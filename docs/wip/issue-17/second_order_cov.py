@@ -41,6 +41,7 @@ ap.add_argument("--shift", action="store_true")
 ap.add_argument("--workers", type=int, default=2)
 ap.add_argument("--emu-mul", default="", help='JSON: Table 1 drawn errors scaled, e.g. {"gyro_scale_error": 2}')
 ap.add_argument("--noise", default="", help="JSON: [filter] noise figures (estimation/noise.py)")
+ap.add_argument("--errors", default="table1", help="RunSpec errors: table1 | paper | none | table1-corner-K")
 args = ap.parse_args()
 MODES = tuple(args.modes.split(","))
 _STATE: dict[int, dict[str, np.ndarray]] = {}  # per propagator (one per filter), by id
@@ -120,7 +121,7 @@ def one(seed: int) -> dict[str, tuple[float, float, float]]:
         import dataclasses
         import json
         cfg = cfg.replace(filter=dataclasses.replace(cfg.filter, noise={**cfg.filter.noise, **json.loads(args.noise)}))
-    r = sim.simulate_run(sim.RunSpec(route=args.route, seed=seed, modes=MODES, config=cfg),
+    r = sim.simulate_run(sim.RunSpec(route=args.route, seed=seed, modes=MODES, config=cfg, errors=args.errors),
                          on_station=_STATIONS.append)
     _STATE.clear()
     return {m: (r.metrics[m]["nees_mid"], r.metrics[m]["nees"], r.metrics[m]["final_error_m"]) for m in MODES}
