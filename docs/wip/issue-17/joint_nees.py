@@ -12,7 +12,6 @@ import argparse
 import logging
 import math
 from concurrent.futures import ProcessPoolExecutor
-from statistics import NormalDist
 
 import numpy as np
 
@@ -55,10 +54,10 @@ def one(seed):
 
 
 def band(n, dof):
-    z, k = NormalDist().inv_cdf(0.975), dof * n
-    def q(zz):
-        return k * (1 - 2 / (9 * k) + zz * math.sqrt(2 / (9 * k))) ** 3 / n
-    return f"[{q(-z):.2f}, {q(z):.2f}]"
+    from firmware_bridge.runtime.simulate import chi2_mean_bounds
+
+    lo, hi = chi2_mean_bounds(dof, n)
+    return f"[{lo:.2f}, {hi:.2f}]"
 
 
 if __name__ == "__main__":

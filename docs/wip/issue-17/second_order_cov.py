@@ -26,9 +26,7 @@ filter's ``P`` as each record is built.
 """
 import argparse
 import logging
-import math
 from concurrent.futures import ProcessPoolExecutor
-from statistics import NormalDist
 
 import numpy as np
 
@@ -130,11 +128,10 @@ def one(seed: int) -> dict[str, tuple[float, float, float]]:
 if __name__ == "__main__":
     with ProcessPoolExecutor(args.workers) as ex:
         res = list(ex.map(one, range(args.seed0, args.seed0 + args.n)))
-    z = NormalDist().inv_cdf(0.975)
-    k = 3 * args.n
-    def q(zz):
-        return k * (1 - 2 / (9 * k) + zz * math.sqrt(2 / (9 * k))) ** 3 / args.n
-    print(f"{args.route} seeds {args.seed0}-{args.seed0 + args.n - 1} band [{q(-z):.2f}, {q(z):.2f}] shift={args.shift}")
+    from firmware_bridge.runtime.simulate import chi2_mean_bounds
+
+    lo, hi = chi2_mean_bounds(3, args.n)
+    print(f"{args.route} seeds {args.seed0}-{args.seed0 + args.n - 1} band [{lo:.2f}, {hi:.2f}] shift={args.shift}")
     for m in MODES:
         a = np.array([r[m] for r in res])
         print(f"  {m}: NEES mid {a[:, 0].mean():.2f} end {a[:, 1].mean():.2f}  median final {np.median(a[:, 2]) * 100:.1f} cm")
