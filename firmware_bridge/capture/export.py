@@ -121,12 +121,12 @@ def export_mcap(capture_path: str | os.PathLike[str], out_mcap: str, cfg: Any,
     """The capture as ROS 2 messages in MCAP: the estimates recomputed through the replay path, plus the
     raw samples (:mod:`firmware_bridge.ros.capture`), for ``modes``, else the modes the capture recorded,
     else the config's mode (as ``replay``). Returns the number of messages written."""
-    from firmware_bridge.capture.session import recorded_modes
+    from firmware_bridge.capture.session import replay_modes
     from firmware_bridge.ros.attach import build_ros_sinks
     from firmware_bridge.ros.capture import replay_into_sinks
     from firmware_bridge.runtime.sinks import SinkSet
 
-    modes = modes or recorded_modes(capture_path) or [cfg.filter.mode]
+    modes = replay_modes(capture_path, modes, cfg.filter.mode)
     ros = build_ros_sinks(cfg, modes=modes, mcap=out_mcap, foxglove="")
     sinks = SinkSet(ros, threaded=False)
     try:

@@ -28,7 +28,7 @@ from firmware_bridge.capture import linktypes as lt
 from firmware_bridge.capture.pcapng import EPB_INBOUND, EPB_OUTBOUND
 from firmware_bridge.capture.reader import RawRecords
 from firmware_bridge.capture.replay_result import ReplayResult
-from firmware_bridge.capture.session import device_config, first_session, recorded_modes
+from firmware_bridge.capture.session import device_config, first_session, replay_modes
 from firmware_bridge.config import ACCEL_MODES, BridgeConfig
 from firmware_bridge.errors import BridgeError, CaptureError, DecodeError, TransportClosed
 from firmware_bridge.runtime.assembly import CAN_IFACE, ROBOT_IFACE, build_station
@@ -187,8 +187,7 @@ class CaptureReplay:
         self.use_recorded = (not simulated) if use_recorded is None else use_recorded
         res.recomputed = not self.use_recorded
         self.cfg = device_config(cfg, session.get("config") if session else None)
-        if not modes:  # the modes the live run digested (its ``modes`` event), else the config's
-            modes = recorded_modes(path) or [cfg.filter.mode]
+        modes = replay_modes(path, modes, cfg.filter.mode)  # else the live run's (its ``modes`` event)
         wanting = [m for m in modes if m in ACCEL_MODES]  # update C (oga, ogca)
         if wanting and not self.cfg.accel.enabled:
             raise CaptureError(f"mode {wanting[0]} needs the accelerometer, and this capture has none "

@@ -100,10 +100,10 @@ def replay_command(args: Any, cfg: BridgeConfig) -> int:
     path = str(args.file)
     modes = list(args.modes) if getattr(args, "modes", None) else None
     csv_log = _is_csv(path)
-    if modes is None and not csv_log:  # a capture replays the modes it recorded (else the config's)
-        from firmware_bridge.capture.session import recorded_modes
+    if not csv_log:  # a capture replays the modes it recorded (else the config's)
+        from firmware_bridge.capture.session import replay_modes
 
-        modes = recorded_modes(path)
+        modes = replay_modes(path, modes, cfg.filter.mode)
     ros = _ros_sinks(args, cfg, modes, csv_log)
     out = getattr(args, "out", None)
     target = AtomicFile(out, encoding="utf-8") if out and out != "-" else None

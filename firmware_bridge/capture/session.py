@@ -43,7 +43,7 @@ from firmware_bridge.runtime.tick_inputs import TickInputs, inputs_to_event, rec
 from firmware_bridge.transport.base import ByteStream
 
 __all__ = ["CaptureSession", "EVENTS_INTERFACE", "RECORDED_SECTIONS", "recorded_config", "device_config",
-           "first_session", "recorded_modes"]
+           "first_session", "recorded_modes", "replay_modes"]
 
 log = logging.getLogger(__name__)
 
@@ -117,6 +117,12 @@ def recorded_modes(path: str | Path) -> list[str] | None:
     except (CaptureError, OSError):
         return None
     return None
+
+
+def replay_modes(path: str | Path, modes: list[str] | None, default_mode: str) -> list[str]:
+    """The modes a replay or an export of the capture at ``path`` runs: ``modes`` when given, else the ones
+    the capture recorded (:func:`recorded_modes`), else ``[default_mode]`` (the config's mode)."""
+    return list(modes) if modes else (recorded_modes(path) or [default_mode])
 
 
 def _versions() -> dict[str, str]:
