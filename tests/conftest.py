@@ -9,13 +9,23 @@ import pytest
 from firmware_bridge.runtime.clock import SimClock
 
 
+def pytest_configure(config):
+    """Keep the order below: pytest-xdist re-sorts ``--dist loadfile``'s modules by their number of
+    tests unless told not to (``--no-loadscope-reorder``, the option from 3.8; 3.9 measured), which put
+    the campaigns (20-odd tests, a minute or more each) among the mid-sized modules and the Dask and
+    fresh-venv modules (half their time waiting) near the end."""
+    if hasattr(config.option, "loadscopereorder"):
+        config.option.loadscopereorder = False
+
+
 def pytest_collection_modifyitems(config, items):
     """The longest modules first, longest first; the other tests after them, in their order.
 
     The suite runs on two workers, one test module at a time each (``-n 2 --dist loadfile``,
-    README). A module's ``module_time(s=...)`` mark is its time measured on the 2-core development
-    machine (the statistical campaigns: their CPU, on two processes). Started last, a long module
-    would leave one worker running it alone while the other sits idle.
+    README). A module's ``module_time(s=...)`` mark is its wall time in the suite on the 2-core
+    development machine (measured at the eighth stop; the statistical campaigns run on two processes of
+    their own). Started last, a long module would leave one worker running it alone while the other
+    sits idle.
     """
     def seconds(item) -> float:
         mark = item.get_closest_marker("module_time")

@@ -25,6 +25,8 @@ from firmware_bridge.config import default_config
 from firmware_bridge.runtime.daemon import run_daemon
 from firmware_bridge.runtime.simulate import RunSpec, simulate_run
 
+pytestmark = pytest.mark.module_time(s=13)  # the longest modules start first (tests/conftest.py)
+
 MODES = ("ogc", "og")
 
 

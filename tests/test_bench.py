@@ -18,7 +18,7 @@ import pytest
 from firmware_bridge import bench
 from firmware_bridge.bench import Workload, format_table, run_benchmarks
 
-pytestmark = pytest.mark.module_time(s=12)  # the longest modules start first (tests/conftest.py)
+pytestmark = pytest.mark.module_time(s=13)  # the longest modules start first (tests/conftest.py)
 
 TINY = Workload(ikf_steps=20, batched_ns=(1, 10), batched_steps=3, replay_laps=1, simulate_repeats=1,
                 simulate_all_modes=False, loop_seconds=0.5, loop_rates_hz=(50.0,), loop_cpu_rate_hz=10.0,

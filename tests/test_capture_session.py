@@ -25,6 +25,8 @@ from firmware_bridge.config import default_config
 from firmware_bridge.runtime.clock import SimClock
 from firmware_bridge.runtime.simulate import RunSpec, simulate_run
 
+pytestmark = pytest.mark.module_time(s=10)  # the longest modules start first (tests/conftest.py)
+
 HAVE_TSHARK = shutil.which("tshark") is not None
 SYNC0 = bytes.fromhex("FAFB03000000")  # devices.md 2.4: header, length 3, SYNC0, checksum 0x0000
 

@@ -14,6 +14,8 @@ from pathlib import Path
 
 import pytest
 
+pytestmark = pytest.mark.module_time(s=35)  # the longest modules start first (tests/conftest.py)
+
 ROBOT_URL_TOML = '[robot]\ntransport = "{url}"\n'
 
 

@@ -29,7 +29,7 @@ pq = pytest.importorskip("pyarrow.parquet")
 ROOT = Path(__file__).resolve().parents[1]
 RUNS = 8
 SIM = ["simulate", "--runs", str(RUNS), "--modes", "og", "--route", "rectangle", "--json"]
-pytestmark = [pytest.mark.slow, pytest.mark.module_time(s=25)]  # the longest modules start first (tests/conftest.py)
+pytestmark = [pytest.mark.slow, pytest.mark.module_time(s=39)]  # the longest modules start first (tests/conftest.py)
 #: the ``dask`` command of this interpreter's environment (``dask scheduler``, ``dask worker``)
 DASK = [sys.executable, "-m", "dask"]
 

@@ -26,7 +26,7 @@ from firmware_bridge.estimation.nav import KIND_ODOMETRY, Increments
 from firmware_bridge.estimation.noise import NoiseConfig
 from firmware_bridge.runtime.simulate import RunSpec, chi2_mean_bounds, summarize
 
-pytestmark = pytest.mark.module_time(s=30)  # the longest modules start first (tests/conftest.py)
+pytestmark = pytest.mark.module_time(s=76)  # the longest modules start first (tests/conftest.py)
 
 
 # -- the model ---------------------------------------------------------------------------------

@@ -13,7 +13,7 @@ import pytest
 
 from emulators.faults import STANDARD_CAMPAIGN, Fault, format_table, run_campaign
 
-pytestmark = pytest.mark.module_time(s=7)  # the longest modules start first (tests/conftest.py)
+pytestmark = pytest.mark.module_time(s=16)  # the longest modules start first (tests/conftest.py)
 
 
 @pytest.fixture(scope="module")

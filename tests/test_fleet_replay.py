@@ -23,7 +23,7 @@ from firmware_bridge.config import default_config
 from firmware_bridge.runtime.simulate import RunSpec, simulate_run
 
 pq = pytest.importorskip("pyarrow.parquet")
-pytestmark = pytest.mark.slow
+pytestmark = [pytest.mark.slow, pytest.mark.module_time(s=20)]
 
 ROOT = Path(__file__).resolve().parents[1]
 ROBOTS = {"alpha-1": ("Alpha", "FB-A-0001", "p2dx", 1), "alpha-2": ("Alpha", "FB-A-0001", "p2dx", 2),

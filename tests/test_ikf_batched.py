@@ -12,6 +12,8 @@ from firmware_bridge.estimation.batched import COMPASS_STATES, UPDATE_CODES, Bat
 from firmware_bridge.estimation.calibration import Calibration
 from firmware_bridge.estimation.ikf import FilterConfig, IndirectKalmanFilter
 
+pytestmark = pytest.mark.module_time(s=11)  # the longest modules start first (tests/conftest.py)
+
 NAV_FIELDS = ("x_m", "y_m", "theta_rad", "theta_gyro_rad", "eps_r", "eps_l", "b_m", "eps_g", "bias_g_rad_s")
 
 

@@ -15,6 +15,8 @@ from firmware_bridge.errors import ConfigError
 from firmware_bridge.estimation.calibration import Calibration
 from firmware_bridge.estimation.ikf import FilterConfig, IndirectKalmanFilter
 
+pytestmark = pytest.mark.module_time(s=10)  # the longest modules start first (tests/conftest.py)
+
 DT = 0.1
 
 

@@ -17,7 +17,7 @@ from pathlib import Path
 
 import pytest
 
-pytestmark = pytest.mark.module_time(s=25)  # the longest modules start first (tests/conftest.py)
+pytestmark = pytest.mark.module_time(s=36)  # the longest modules start first (tests/conftest.py)
 
 ROOT = Path(__file__).resolve().parents[1]
 _SKIP = shutil.ignore_patterns(".git", "__pycache__", "*.egg-info", "build", "dist", ".pytest_cache",

@@ -36,7 +36,7 @@ import pytest
 from firmware_bridge.estimation.noise import NoiseConfig
 from firmware_bridge.runtime.simulate import RunResult, RunSpec, chi2_mean_bounds, summarize
 
-pytestmark = [pytest.mark.slow, pytest.mark.module_time(s=64)]
+pytestmark = [pytest.mark.slow, pytest.mark.module_time(s=76)]
 
 N_RUNS = 50
 SEED0 = 401  # the seeds of every route campaign (tests/test_route_consistency.py, benchmarks/route_consistency.py)

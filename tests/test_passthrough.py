@@ -28,6 +28,8 @@ from firmware_bridge.capture.replay import replay_capture
 from firmware_bridge.config import default_config, override_section
 from firmware_bridge.runtime.daemon import run_daemon
 
+pytestmark = pytest.mark.module_time(s=16)  # the longest modules start first (tests/conftest.py)
+
 # -- an independent P2OS client --------------------------------------------------------------------------
 
 

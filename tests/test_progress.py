@@ -18,7 +18,7 @@ from firmware_bridge.config import default_config
 from firmware_bridge.runtime.progress import Progress
 from firmware_bridge.runtime.simulate import RunSpec, simulate_run
 
-pytestmark = pytest.mark.module_time(s=21)  # the longest modules start first (tests/conftest.py)
+pytestmark = pytest.mark.module_time(s=23)  # the longest modules start first (tests/conftest.py)
 
 ROOT = Path(__file__).resolve().parents[1]
 

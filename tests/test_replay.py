@@ -33,6 +33,8 @@ from firmware_bridge.runtime.clock import SimClock
 from firmware_bridge.runtime.daemon import run_daemon
 from firmware_bridge.runtime.simulate import RunSpec, simulate_run
 
+pytestmark = pytest.mark.module_time(s=29)  # the longest modules start first (tests/conftest.py)
+
 MODES = ("ogc", "og", "gyro", "odometry")
 
 

@@ -34,7 +34,7 @@ from firmware_bridge.ros.convert import TopicPlan  # noqa: E402
 from firmware_bridge.ros.schemas import full_text  # noqa: E402
 from firmware_bridge.ros.sinks import FoxgloveSink  # noqa: E402
 
-pytestmark = pytest.mark.module_time(s=18)  # the longest modules start first (tests/conftest.py)
+pytestmark = pytest.mark.module_time(s=21)  # the longest modules start first (tests/conftest.py)
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -20,6 +20,8 @@ rosbags_highlevel = pytest.importorskip("rosbags.highlevel")
 
 from firmware_bridge.cli import main  # noqa: E402
 
+pytestmark = pytest.mark.module_time(s=14)  # the longest modules start first (tests/conftest.py)
+
 
 def _read(path: Path) -> dict[str, list]:
     out: dict[str, list] = {}

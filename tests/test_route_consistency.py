@@ -33,7 +33,7 @@ import pytest
 
 from firmware_bridge.runtime.simulate import RunResult, RunSpec, chi2_mean_bounds
 
-pytestmark = [pytest.mark.slow, pytest.mark.module_time(s=120)]
+pytestmark = [pytest.mark.slow, pytest.mark.module_time(s=87)]
 
 SEED0 = 401
 ROUTES = ("umbmark-cw", "umbmark-ccw", "figure-eight", "random")

@@ -23,7 +23,7 @@ from firmware_bridge.runtime.missions import make_mission
 from firmware_bridge.runtime.simulate import RunSpec, simulate_run
 from firmware_bridge.transport.registry import load_plugin
 
-pytestmark = pytest.mark.module_time(s=8)  # the longest modules start first (tests/conftest.py)
+pytestmark = pytest.mark.module_time(s=10)  # the longest modules start first (tests/conftest.py)
 
 P3DX_MM = 0.485  # DistConvFactor (pioneer-models.md)
 UNIT_RAD = 2 * math.pi / 4096  # THPOS quantum

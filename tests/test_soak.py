@@ -14,7 +14,7 @@ import pytest
 from emulators.faults import run_soak
 from firmware_bridge.capture.reader import read_capture
 
-pytestmark = pytest.mark.module_time(s=12)  # the longest modules start first (tests/conftest.py)
+pytestmark = pytest.mark.module_time(s=16)  # the longest modules start first (tests/conftest.py)
 
 DURATION_S = 600.0
 

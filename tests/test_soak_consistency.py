@@ -17,7 +17,7 @@ import pytest
 from emulators.faults import consistency_summary, run_soak
 from firmware_bridge.estimation.consistency import chi2_quantile
 
-pytestmark = pytest.mark.module_time(s=10)  # the longest modules start first (tests/conftest.py)
+pytestmark = pytest.mark.module_time(s=30)  # the longest modules start first (tests/conftest.py)
 
 DURATION_S = 900.0
 

@@ -50,6 +50,8 @@ from firmware_bridge.tuning.stepper import (
 from firmware_bridge.tuning.streams import decode_capture
 from firmware_bridge.tuning.tune import TuneTask, rank, run_tune_task
 
+pytestmark = pytest.mark.module_time(s=25)  # the longest modules start first (tests/conftest.py)
+
 ROOT = Path(__file__).resolve().parents[1]
 #: the emulated CRS03's white rate noise, one-sided density in (deg/s)/sqrt(Hz) (emulators/crs03.py:
 #: "white noise of one-sided density N sampled at fs has variance N^2 fs / 2"), so the integrated

@@ -21,6 +21,8 @@ from firmware_bridge.estimation.nav import KIND_ODOMETRY, KIND_ODOMETRY_NO_GYRO,
 from firmware_bridge.estimation.noise import NoiseConfig
 from firmware_bridge.runtime.accel_feed import AccelIncrement
 
+pytestmark = pytest.mark.module_time(s=21)  # the longest modules start first (tests/conftest.py)
+
 B_NOM = 0.357
 DT = 0.1
 #: the held slip model with the slippery floor's figures (docs/update-c.md, "Slip episodes as held steps")

@@ -29,7 +29,7 @@ from firmware_bridge import cli
 from firmware_bridge.config import default_config
 from firmware_bridge.runtime.simulate import RunSpec, chi2_mean_bounds, simulation_config
 
-pytestmark = pytest.mark.module_time(s=66)  # the longest modules start first (tests/conftest.py)
+pytestmark = pytest.mark.module_time(s=46)  # the longest modules start first (tests/conftest.py)
 
 MODES = ("og", "ogc", "ogca", "oga")
 N_SLIPPERY, N_TODAY = 8, 6
