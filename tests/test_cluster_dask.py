@@ -152,6 +152,26 @@ def test_a_real_dask_cluster_gives_the_local_summary_bit_for_bit(cluster, local_
     _check_rows(tmp_path / "s.parquet", local_summary)
 
 
+def test_a_corrupt_capture_on_the_cluster_is_bad_input_and_not_run_again(cluster, tmp_path):
+    """The worker returns the capture's error rather than raising it (Dask would run a raising task again,
+    ``retries=1``): each capture is one line naming it as bad input, exit 1."""
+    port, procs = cluster
+    (tmp_path / "a.pcapng").write_bytes(b"\x0a\x0d\x0d\x0a" + b"\xff" * 60)  # an SHB's type, then garbage
+    (tmp_path / "b.pcapng").write_bytes(b"PK\x03\x04" + b"\x00" * 60)  # not a pcapng at all
+    rep = Logged([sys.executable, "-m", "firmware_bridge", "replay", "a.pcapng", "b.pcapng", "--no-progress",
+                  "--executor", f"dask://127.0.0.1:{port}"], tmp_path)
+    try:
+        pump([*procs, rep], lambda: len(rep.eof) == 2, 120)
+        rep.proc.wait(timeout=30)
+    finally:
+        rep.kill()
+    assert rep.proc.returncode == 1, rep.stderr
+    lines = [ln for ln in rep.stderr.splitlines() if ln.startswith("firmware-bridge: replay: ")]
+    assert len(lines) == 2, rep.stderr
+    assert "a.pcapng: bad input, not retried: " in lines[0] and "offset 8" in lines[0]
+    assert "b.pcapng: bad input, not retried: " in lines[1] and "not a pcapng file" in lines[1]
+
+
 def test_a_worker_killed_mid_run_loses_no_run(cluster, local_summary, tmp_path):
     port, procs = cluster
     sim, killed = _simulate_on(port, tmp_path, procs, kill_after=2)

@@ -1,5 +1,6 @@
 """The local executor's promises: results in task order, one retry, a dead pool process survived,
-a task that failed twice reported with its label while the others' results come back."""
+a task that failed twice reported with its label while the others' results come back, a task whose
+input is bad (a malformed capture) reported after one attempt."""
 
 from __future__ import annotations
 
@@ -9,6 +10,7 @@ from pathlib import Path
 import pytest
 
 from firmware_bridge.cluster.executor import ATTEMPTS, ExecutorSpec, run_tasks
+from firmware_bridge.errors import CaptureError
 
 
 def square_slowly_reversed(task: tuple[int, int]) -> int:
@@ -44,6 +46,16 @@ def fails_for_odd(task: int) -> int:
     if task % 2:
         raise ValueError(f"odd task {task}\nsecond line")
     return task
+
+
+def corrupt_capture_for_even(task: tuple[str, int]) -> int:
+    """Even tasks read a "capture" that is malformed; every attempt leaves a marker."""
+    folder, i = task
+    with open(Path(folder) / f"attempts-{i}", "a") as f:
+        f.write("x")
+    if i % 2 == 0:
+        raise CaptureError(f"c{i}.pcapng at offset 0: not a pcapng file")
+    return i
 
 
 class Count:
@@ -85,3 +97,16 @@ def test_a_task_that_fails_twice_is_reported_and_the_others_still_come_back(work
     text = str(out.failures[0])
     assert text == f"seed 1: failed {ATTEMPTS} times: ValueError: odd task 1 second line"  # one line
     assert count.done == 5
+
+
+@pytest.mark.parametrize("workers", [1, 2])
+def test_a_task_on_bad_input_is_reported_after_one_attempt(tmp_path, workers):
+    count = Count()
+    out = run_tasks(corrupt_capture_for_even, [(str(tmp_path), i) for i in range(4)], workers=workers,
+                    label=lambda t: f"capture c{t[1]}.pcapng", progress=count)
+    assert out.results == [None, 1, None, 3]
+    assert [str(f) for f in out.failures] == [
+        "capture c0.pcapng: bad input, not retried: c0.pcapng at offset 0: not a pcapng file",
+        "capture c2.pcapng: bad input, not retried: c2.pcapng at offset 0: not a pcapng file"]
+    assert {p.name: p.read_text() for p in tmp_path.glob("attempts-*")} == {f"attempts-{i}": "x" for i in range(4)}
+    assert count.done == 4

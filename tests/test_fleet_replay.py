@@ -134,7 +134,8 @@ def test_a_folder_with_a_corrupt_capture_still_writes_the_others_and_names_it(ca
     proc = _cli(["replay", str(folder), "--summary", str(tmp_path / "f.parquet"), "--workers", "2"], tmp_path)
     assert proc.returncode == 1
     failed = [ln for ln in proc.stderr.splitlines() if "broken.pcapng" in ln]
-    assert len(failed) == 1 and "failed 2 times" in failed[0] and "firmware-bridge: replay:" in failed[0]
+    # bad input: named once and not decoded again (a retry is for a worker that died or a passing fault)
+    assert len(failed) == 1 and "bad input, not retried: " in failed[0] and "firmware-bridge: replay:" in failed[0]
     rows = pq.read_table(tmp_path / "f.parquet").to_pylist()
     assert sorted(Path(r["file"]).stem for r in rows) == ["alpha-1", "bravo-1"]
 

@@ -16,9 +16,12 @@ the same CPU kind: numba and numpy may round differently on another one).
 Failures. A task that raises is run once more (Dask: ``retries=1``; the pool:
 resubmitted); a Dask worker that dies has its tasks rescheduled by the
 scheduler (its ``allowed-failures``); a dead pool process breaks the pool, which
-is rebuilt and counts one attempt for the tasks it held. A task that failed
-twice is a :class:`TaskFailure` (its label: the seed or the capture, and the
-error as text), and the other tasks' results are still returned, in task order.
+is rebuilt and counts one attempt for the tasks it held. A task whose input is bad
+(a malformed capture or config: :data:`BAD_INPUT`) fails the same way every time
+and is not run again: a corrupt capture of gigabytes is not decoded twice. A task
+that failed (twice, or once on bad input) is a :class:`TaskFailure` (its label:
+the seed or the capture, and the error as text), and the other tasks' results are
+still returned, in task order.
 """
 
 from __future__ import annotations
@@ -34,16 +37,18 @@ from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, field
 from typing import Any
 
-from firmware_bridge.errors import BridgeError, UsageError
+from firmware_bridge.errors import BridgeError, CaptureError, ConfigError, UsageError
 
 log = logging.getLogger(__name__)
 
 __all__ = ["EXTRA", "ExecutorSpec", "TaskError", "TaskFailure", "Outcome", "executor_spec", "require_cluster",
-           "missing_cluster_packages", "run_tasks", "ATTEMPTS", "CONNECT_TIMEOUT_S"]
+           "missing_cluster_packages", "run_tasks", "ATTEMPTS", "BAD_INPUT", "CONNECT_TIMEOUT_S"]
 
 EXTRA = "cluster"
 #: a task is run at most this many times (one retry)
 ATTEMPTS = 2
+#: errors of the task's input itself: the same on every attempt, so the task is not run again
+BAD_INPUT = (CaptureError, ConfigError)
 #: how long a Client waits for the scheduler of ``dask://HOST:PORT``
 CONNECT_TIMEOUT_S = 10.0
 _MODULES = {"dask": ("dask", "distributed"), "parquet": ("pyarrow",)}
@@ -110,9 +115,19 @@ class TaskError(RuntimeError):
 class TaskFailure:
     label: str  # "seed 7", "capture A.pcapng"
     error: str
+    bad_input: bool = False  # failed once on its input (BAD_INPUT), not run again
 
     def __str__(self) -> str:
+        if self.bad_input:
+            return f"{self.label}: bad input, not retried: {self.error}"
         return f"{self.label}: failed {ATTEMPTS} times: {self.error}"
+
+
+@dataclass(frozen=True)
+class _BadInput:
+    """What a worker returns (not raises: Dask would run it again) when the task's input is bad."""
+
+    error: str
 
 
 @dataclass
@@ -136,11 +151,14 @@ def _error_text(exc: BaseException) -> str:
 
 
 def _run_task(fn: Callable[[Any], Any], task: Any, quiet: bool = True) -> Any:
-    """What a worker runs: ``fn(task)``, quiet (its results and errors come back), errors as TaskError."""
+    """What a worker runs: ``fn(task)``, quiet (its results and errors come back), errors as TaskError,
+    bad input as a _BadInput result."""
     if quiet:
         logging.getLogger().setLevel(logging.ERROR)
     try:
         return fn(task)
+    except BAD_INPUT as exc:
+        return _BadInput(_error_text(exc))
     except Exception as exc:
         raise TaskError(_error_text(exc)) from None
 
@@ -175,6 +193,9 @@ def _run_local(fn: Callable[[Any], Any], tasks: Sequence[Any], workers: int | No
                 try:
                     out.results[i] = fn(task)
                     break
+                except BAD_INPUT as exc:
+                    failures[i] = TaskFailure(label(task), _error_text(exc), bad_input=True)
+                    break
                 except Exception as exc:
                     error = _error_text(exc)
             else:
@@ -193,7 +214,11 @@ def _run_local(fn: Callable[[Any], Any], tasks: Sequence[Any], workers: int | No
             for fut in done:
                 i = running.pop(fut)
                 try:
-                    out.results[i] = fut.result()
+                    result = fut.result()
+                    if isinstance(result, _BadInput):
+                        failures[i] = TaskFailure(label(tasks[i]), result.error, bad_input=True)
+                    else:
+                        out.results[i] = result
                     _advance(progress)
                     continue
                 except BrokenProcessPool:
@@ -253,7 +278,11 @@ def _run_dask(fn: Callable[[Any], Any], tasks: Sequence[Any], spec: ExecutorSpec
         for fut in distributed.as_completed(futures):
             i = index[fut.key]
             if fut.status == "finished":
-                out.results[i] = fut.result()
+                result = fut.result()
+                if isinstance(result, _BadInput):
+                    failures[i] = TaskFailure(label(tasks[i]), result.error, bad_input=True)
+                else:
+                    out.results[i] = result
             else:
                 try:
                     error = _error_text(fut.exception())
