@@ -107,6 +107,10 @@ CASES = {
                                        files={"empty.pcapng": ""}),
     "replay --modes nonsense": Case(("replay", "empty.pcapng", "--modes", "kalman"), 2, "--modes",
                                     files={"empty.pcapng": ""}),
+    # tune: a capture that is not one is bad input (named once, not decoded again), nothing to rank
+    "tune on a file that is not a capture": Case(("tune", "x.pcapng", "--vary", "gyro_arw_rad_per_rtsec=1e-4:1e-3",
+                                                  "--no-progress"), 2, "x.pcapng: bad input, not retried: ",
+                                                 files={"x.pcapng": "\0" * 64}),
     # capture
     "capture export --csv in a missing folder": Case(("capture", "export", "x.pcapng", "--csv", "missing/x.csv"), 2,
                                                      "folder 'missing' does not exist", files={"x.pcapng": ""}),

@@ -154,7 +154,7 @@ def test_a_real_dask_cluster_gives_the_local_summary_bit_for_bit(cluster, local_
 
 def test_a_corrupt_capture_on_the_cluster_is_bad_input_and_not_run_again(cluster, tmp_path):
     """The worker returns the capture's error rather than raising it (Dask would run a raising task again,
-    ``retries=1``): each capture is one line naming it as bad input, exit 1."""
+    ``retries=1``): each capture is one line naming it as bad input; nothing replayed, exit 2."""
     port, procs = cluster
     (tmp_path / "a.pcapng").write_bytes(b"\x0a\x0d\x0d\x0a" + b"\xff" * 60)  # an SHB's type, then garbage
     (tmp_path / "b.pcapng").write_bytes(b"PK\x03\x04" + b"\x00" * 60)  # not a pcapng at all
@@ -165,7 +165,7 @@ def test_a_corrupt_capture_on_the_cluster_is_bad_input_and_not_run_again(cluster
         rep.proc.wait(timeout=30)
     finally:
         rep.kill()
-    assert rep.proc.returncode == 1, rep.stderr
+    assert rep.proc.returncode == 2, rep.stderr
     lines = [ln for ln in rep.stderr.splitlines() if ln.startswith("firmware-bridge: replay: ")]
     assert len(lines) == 2, rep.stderr
     assert "a.pcapng: bad input, not retried: " in lines[0] and "offset 8" in lines[0]

@@ -110,3 +110,13 @@ def test_a_task_on_bad_input_is_reported_after_one_attempt(tmp_path, workers):
         "capture c2.pcapng: bad input, not retried: c2.pcapng at offset 0: not a pcapng file"]
     assert {p.name: p.read_text() for p in tmp_path.glob("attempts-*")} == {f"attempts-{i}": "x" for i in range(4)}
     assert count.done == 4
+    assert out.exit_code == 1  # the others came back
+
+
+@pytest.mark.parametrize("workers", [1, 2])
+def test_the_exit_code_is_2_only_when_every_task_was_bad_input(tmp_path, workers):
+    bad = run_tasks(corrupt_capture_for_even, [(str(tmp_path), i) for i in (0, 2)], workers=workers)
+    assert bad.succeeded == [] and len(bad.failures) == 2 and bad.exit_code == 2
+    failed = run_tasks(fails_for_odd, [1, 3], workers=workers)  # failed twice, not on their input
+    assert failed.succeeded == [] and failed.exit_code == 1
+    assert run_tasks(fails_for_odd, [0, 2], workers=workers).exit_code == 0

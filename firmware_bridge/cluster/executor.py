@@ -141,6 +141,16 @@ class Outcome:
     def succeeded(self) -> list[Any]:
         return [r for r in self.results if r is not None]
 
+    @property
+    def exit_code(self) -> int:
+        """0 when every task succeeded; 2 when none did and every one failed on its input (the command's
+        input was wrong, as a bad file given to a single-capture command); 1 otherwise (something failed)."""
+        if not self.failures:
+            return 0
+        if not self.succeeded and all(f.bad_input for f in self.failures):
+            return 2
+        return 1
+
 
 def _error_text(exc: BaseException) -> str:
     """One line: the error's type (unless it is one of ours) and message, whitespace folded, at most 500 chars."""

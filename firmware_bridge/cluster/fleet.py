@@ -307,4 +307,4 @@ def fleet_command(args: Any, cfg: BridgeConfig) -> int:
                                for m, f in s["final"].items())
             print(f"{s['file']}: {s['records']} records, {s['ticks']} ticks over {s['duration_s']:.1f} s; {finals}",
                   file=sys.stderr)
-    return 1 if outcome.failures else 0
+    return outcome.exit_code

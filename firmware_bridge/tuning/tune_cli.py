@@ -2,8 +2,9 @@
 
 The ranking is a table on stderr (the best ``--top`` settings and the config's own),
 the best setting a TOML snippet on stdout (``tune ... > best.toml``), or all of it
-as JSON with ``--json``. A capture that failed twice is reported with its path; the
-ranking is then of the others, and the exit code is 1.
+as JSON with ``--json``. A capture that failed (twice, or once on bad input) is reported
+with its path; the ranking is then of the others, and the exit code is 1 (2 when every
+capture was bad input: nothing to rank).
 """
 
 from __future__ import annotations
@@ -55,8 +56,9 @@ def tune_command(args: Any, cfg: BridgeConfig) -> int:
         print(f"firmware-bridge: tune: {failure}", file=sys.stderr)
     done = outcome.succeeded
     if not done:
-        print("firmware-bridge: tune: no capture could be tuned on", file=sys.stderr)
-        return 1
+        if outcome.exit_code == 1:  # (2: every capture was bad input, each named above)
+            print("firmware-bridge: tune: no capture could be tuned on", file=sys.stderr)
+        return outcome.exit_code
     ranking, current = rank(done, every, dict(cfg.filter.noise))
     best = ranking[0]
     how = f"{len(tried)} settings ({'seeded sample' if args.sample else 'grid'})"
@@ -69,7 +71,7 @@ def tune_command(args: Any, cfg: BridgeConfig) -> int:
                                     "best": best["noise"], "snippet": snippet,
                                     "failed": [{"capture": f.label.removeprefix("capture "), "error": f.error}
                                                for f in outcome.failures]}), indent=2, allow_nan=False))
-        return 1 if outcome.failures else 0
+        return outcome.exit_code
     names = [v.name for v in args.vary]
     lines = [f"tune: {how} over {len(done)} capture(s), {fused} fused ticks, mode {args.mode}; "
              f"lower cost is more consistent",
@@ -79,4 +81,4 @@ def tune_command(args: Any, cfg: BridgeConfig) -> int:
     lines.append(_line("current", current, names))
     print("\n".join(lines), file=sys.stderr)
     sys.stdout.write(snippet)
-    return 1 if outcome.failures else 0
+    return outcome.exit_code
