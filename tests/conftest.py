@@ -13,7 +13,8 @@ def pytest_configure(config):
     """Keep the order below: pytest-xdist re-sorts ``--dist loadfile``'s modules by their number of
     tests unless told not to (``--no-loadscope-reorder``, the option from 3.8; 3.9 measured), which put
     the campaigns (20-odd tests, a minute or more each) among the mid-sized modules and the Dask and
-    fresh-venv modules (half their time waiting) near the end."""
+    fresh-venv modules (half their time waiting) near the end. It also overrides an explicit
+    ``--loadscope-reorder`` on the command line: this suite's order is the marks'."""
     if hasattr(config.option, "loadscopereorder"):
         config.option.loadscopereorder = False
 

@@ -107,6 +107,11 @@ CASES = {
                                        files={"empty.pcapng": ""}),
     "replay --modes nonsense": Case(("replay", "empty.pcapng", "--modes", "kalman"), 2, "--modes",
                                     files={"empty.pcapng": ""}),
+    # a malformed calibration file: every run failed on it (exit 1, a line per seed); read once before the runs now
+    "simulate with a malformed calibration file": Case(("simulate", "--config", "c.toml", "--runs", "2", "--no-progress"),
+                                                       2, "cal.json: not valid JSON",
+                                                       files={"c.toml": '[calibration]\nfile = "cal.json"\n',
+                                                              "cal.json": "{not json"}),
     # tune: a capture that is not one is bad input (named once, not decoded again), nothing to rank
     "tune on a file that is not a capture": Case(("tune", "x.pcapng", "--vary", "gyro_arw_rad_per_rtsec=1e-4:1e-3",
                                                   "--no-progress"), 2, "x.pcapng: bad input, not retried: ",

@@ -142,11 +142,14 @@ def test_a_folder_with_a_corrupt_capture_still_writes_the_others_and_names_it(ca
 
 def test_captures_that_are_all_bad_input_are_named_each_and_exit_2(tmp_path):
     """Nothing replayed and every capture malformed: the command's input was wrong (exit 2, as `replay` of one
-    bad file), each capture one line; a folder with good captures beside a bad one is exit 1 (above)."""
+    bad file), each capture one line, no summary table; a folder with good captures beside a bad one is exit 1
+    (above)."""
     (tmp_path / "a.pcapng").write_bytes(b"\x0a\x0d\x0d\x0a" + b"\xff" * 60)  # an SHB's type, then garbage
     (tmp_path / "b.pcapng").write_bytes(b"\x00" * 64)  # not a pcapng at all
-    proc = _cli(["replay", "a.pcapng", "b.pcapng", "--workers", "2", "--no-progress"], tmp_path)
+    proc = _cli(["replay", "a.pcapng", "b.pcapng", "--workers", "2", "--no-progress", "--summary", "s.parquet"],
+                tmp_path)
     assert proc.returncode == 2, proc.stderr
+    assert not (tmp_path / "s.parquet").exists()  # nothing written (an older table would not be overwritten)
     lines = proc.stderr.splitlines()
     assert len(lines) == 2 and "Traceback" not in proc.stderr, proc.stderr
     assert lines[0].startswith("firmware-bridge: replay: capture a.pcapng: bad input, not retried: ")

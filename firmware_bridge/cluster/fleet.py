@@ -292,7 +292,7 @@ def fleet_command(args: Any, cfg: BridgeConfig) -> int:
         outcome = run_tasks(run_replay_task, tasks, executor=args.executor or ExecutorSpec(), workers=args.workers,
                             label=replay_label, progress=progress, name="replay")
     done = outcome.succeeded
-    if args.summary:
+    if args.summary and outcome.exit_code != 2:  # every capture bad input: nothing to write, nothing overwritten
         write_table(args.summary, [row for r in done for row in r["rows"]], FLEET_COLUMNS)
     for failure in outcome.failures:
         print(f"firmware-bridge: replay: {failure}", file=sys.stderr)

@@ -160,8 +160,10 @@ def simulate_command(args: Any, cfg: BridgeConfig) -> int:
     """Run ``simulate`` from parsed CLI arguments (options checked by the parser).
 
     Runs are tasks (:mod:`firmware_bridge.cluster.montecarlo`) on ``--executor`` (default: the local
-    process pool). A run that failed twice is reported on stderr with its seed; the summary (and
-    ``--summary``'s rows) of the others is still written, and the exit code is then 1.
+    process pool). A run that failed twice (or once on bad input) is reported on stderr with its
+    seed; the summary (and ``--summary``'s rows) of the others is still written, and the exit code is
+    then 1 (2 when every run failed on its input). A malformed calibration file is a config error before
+    any run (exit 2), as for ``run``.
     """
     from firmware_bridge.cluster.executor import ExecutorSpec, run_tasks
     from firmware_bridge.cluster.montecarlo import (
@@ -188,6 +190,10 @@ def simulate_command(args: Any, cfg: BridgeConfig) -> int:
                      keep_trajectories=bool(args.plot or args.out) and i == 0)
              for i in range(n_runs)]
     _check_filter_noise(specs[0])
+    if cfg.calibration.file:  # read here first: a malformed file is the config's error (exit 2), not every run's
+        from firmware_bridge.estimation.calibration import Calibration
+
+        Calibration.load(cfg.calibration.file)
     plain = config_to_plain(cfg)
     if plain["calibration"]["file"]:  # opened by the workers, whose folder is not this one
         plain["calibration"]["file"] = os.path.abspath(plain["calibration"]["file"])
@@ -210,8 +216,9 @@ def simulate_command(args: Any, cfg: BridgeConfig) -> int:
                for i, (rec, spec) in enumerate(zip(records, specs)) if rec is not None]
     _report_failures("simulate", outcome.failures)
     if not results:
-        print("firmware-bridge: simulate: no run succeeded", file=sys.stderr)
-        return 1
+        if outcome.exit_code == 1:  # (2: every run failed on its input, each named above)
+            print("firmware-bridge: simulate: no run succeeded", file=sys.stderr)
+        return outcome.exit_code
     summary = summarize(results)
     if getattr(args, "summary", None):
         from firmware_bridge.cluster.montecarlo import SIMULATE_COLUMNS, simulate_rows
