@@ -173,6 +173,14 @@ def _run_task(fn: Callable[[Any], Any], task: Any, quiet: bool = True) -> Any:
         raise TaskError(_error_text(exc)) from None
 
 
+def _settle(out: Outcome, failures: dict[int, TaskFailure], i: int, result: Any, label: str) -> None:
+    """What task ``i`` returned (:func:`_run_task`): its result, or its failure on bad input."""
+    if isinstance(result, _BadInput):
+        failures[i] = TaskFailure(label, result.error, bad_input=True)
+    else:
+        out.results[i] = result
+
+
 def run_tasks(fn: Callable[[Any], Any], tasks: Sequence[Any], *, executor: ExecutorSpec | None = None,
               workers: int | None = None, label: Callable[[Any], str] = str, progress: Any = None,
               name: str = "task") -> Outcome:
@@ -201,13 +209,12 @@ def _run_local(fn: Callable[[Any], Any], tasks: Sequence[Any], workers: int | No
             error = ""
             for _ in range(ATTEMPTS):
                 try:
-                    out.results[i] = fn(task)
-                    break
-                except BAD_INPUT as exc:
-                    failures[i] = TaskFailure(label(task), _error_text(exc), bad_input=True)
-                    break
-                except Exception as exc:
-                    error = _error_text(exc)
+                    result = _run_task(fn, task, quiet=False)
+                except TaskError as exc:
+                    error = str(exc)
+                    continue
+                _settle(out, failures, i, result, label(task))
+                break
             else:
                 failures[i] = TaskFailure(label(task), error)
             _advance(progress)
@@ -224,11 +231,7 @@ def _run_local(fn: Callable[[Any], Any], tasks: Sequence[Any], workers: int | No
             for fut in done:
                 i = running.pop(fut)
                 try:
-                    result = fut.result()
-                    if isinstance(result, _BadInput):
-                        failures[i] = TaskFailure(label(tasks[i]), result.error, bad_input=True)
-                    else:
-                        out.results[i] = result
+                    _settle(out, failures, i, fut.result(), label(tasks[i]))
                     _advance(progress)
                     continue
                 except BrokenProcessPool:
@@ -288,11 +291,7 @@ def _run_dask(fn: Callable[[Any], Any], tasks: Sequence[Any], spec: ExecutorSpec
         for fut in distributed.as_completed(futures):
             i = index[fut.key]
             if fut.status == "finished":
-                result = fut.result()
-                if isinstance(result, _BadInput):
-                    failures[i] = TaskFailure(label(tasks[i]), result.error, bad_input=True)
-                else:
-                    out.results[i] = result
+                _settle(out, failures, i, fut.result(), label(tasks[i]))
             else:
                 try:
                     error = _error_text(fut.exception())
