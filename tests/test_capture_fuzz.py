@@ -6,7 +6,8 @@ Never another exception, and never an allocation driven by an untrusted length.
 from __future__ import annotations
 
 import struct
-import tracemalloc
+import subprocess
+import sys
 
 import pytest
 from hypothesis import HealthCheck, given, settings
@@ -130,20 +131,42 @@ def test_unknown_linktype_passes_records_raw(tmp_path, linktype, payload):
     assert any(str(linktype) in w for w in reader.warnings)
 
 
+# Measured in a child process: tracemalloc's peak counts every thread of the process, and a pytest
+# worker may still run threads of earlier tests (a CI run saw 3.8 MB from them inside this window).
+_PEAK_OF_READING = """
+import sys, tracemalloc
+from firmware_bridge.capture.reader import read_capture
+from firmware_bridge.errors import CaptureError
+tracemalloc.start()
+try:
+    list(read_capture(sys.argv[1]))
+except CaptureError as err:
+    _, peak = tracemalloc.get_traced_memory()
+    print(err.offset, peak)
+else:
+    print("no error")
+"""
+
+
 @pytest.mark.parametrize("claimed", [0xFFFFFFF0, 0x7FFFFFFC, MAX_BLOCK_BYTES + 4])
 def test_absurd_block_length_is_refused_without_allocating(tmp_path, claimed):
     head = shb_block() + idb_block(250, "s")
     path = tmp_path / "huge.pcapng"
     path.write_bytes(head + struct.pack("<II", 6, claimed) + bytes(64))
-    tracemalloc.start()
-    try:
-        with pytest.raises(CaptureError) as info:
-            list(read_capture(path))
-        _, peak = tracemalloc.get_traced_memory()
-    finally:
-        tracemalloc.stop()
+    child = subprocess.run([sys.executable, "-c", _PEAK_OF_READING, str(path)],
+                           capture_output=True, text=True, timeout=60, check=True)
+    offset, peak = child.stdout.split()
+    assert int(offset) == len(head)
+    assert int(peak) < 1 << 20  # far below the claimed size (the cap itself is 1 MiB)
+
+
+def test_the_in_process_reader_refuses_an_absurd_length_at_its_offset(tmp_path):
+    head = shb_block() + idb_block(250, "s")
+    path = tmp_path / "huge.pcapng"
+    path.write_bytes(head + struct.pack("<II", 6, 0xFFFFFFF0) + bytes(64))
+    with pytest.raises(CaptureError) as info:
+        list(read_capture(path))
     assert info.value.offset == len(head)
-    assert peak < 1 << 20  # far below the claimed size
 
 
 def test_length_within_cap_but_past_eof_is_a_truncation_warning(tmp_path):
