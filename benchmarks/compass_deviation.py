@@ -16,7 +16,7 @@ seed, slip and bumps on; og, ogc and ogcd on the same sensor stream):
 It prints the issue's claims with the figures they rest on: ogcd's heading RMSE at
 least 30 % below og's and ogc's, its final error no worse than ogc's, its NEES in the
 band; with the deviation off, ogcd no worse than ogc. ``tests/test_compass_deviation.py``
-asserts a shorter version (fewer runs, one lap).
+asserts a shorter version (12 runs of 3 laps with the deviation on, 6 of 2 laps with it off).
 """
 
 from __future__ import annotations

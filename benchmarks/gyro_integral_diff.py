@@ -7,7 +7,7 @@ largest difference as ``dpsi_max_diff_nrad``). This script gives the whole
 distribution over ticks: median, p90, p99 and max of |recomputed - recorded|.
 
     python3 benchmarks/gyro_integral_diff.py CAPTURE.pcapng [...]
-    python3 benchmarks/gyro_integral_diff.py --live 3 --seconds 30    # records its own captures first
+    python3 benchmarks/gyro_integral_diff.py --live 4 --seconds 30    # records its own captures first
 
 It wraps the replay bridge's gyro step to see both values (a measurement
 tool, not an interface).

@@ -1,7 +1,7 @@
 """The compass deviation as states (mode ogcd): model, Jacobian, block layout, filter, campaign, calibration file.
 
 The campaign here is the short version of ``benchmarks/compass_deviation.py`` (50 runs, 3 laps, in the
-README): 6 runs of 2 laps with the deviation on and 6 with it off (about 13 s on 2 cores).
+README): 12 runs of 3 laps with the deviation on and 6 of 2 laps with it off (34 s on 2 cores alone).
 """
 
 from __future__ import annotations
@@ -253,9 +253,9 @@ def test_ogcd_beats_og_and_ogc_on_heading_and_is_consistent(campaign):
     m = campaign["on"]["modes"]
     h = {k: m[k]["heading_rmse_deg"]["median"] for k in ("og", "ogc", "ogcd")}
     # the claim, 30 % below both, is the 50-run benchmark's (benchmarks/compass_deviation.py: 0.30 against ogc's
-    # 0.46 deg, 35 %); ogc carries the deviation as consider states and comes nearer than it did (0.72), and on
-    # these 12 runs ogcd is 29 % below it (0.32 against 0.46): the bound here is 20 %, which fails when ogcd no
-    # longer learns what ogc only allows for
+    # 0.47 deg, 36 %, README); ogc carries the deviation as consider states and comes nearer than it did (0.72), and
+    # on these 12 runs ogcd is 28 % below it (0.31 against 0.43, og 1.12): the bound here is 20 %, which fails when
+    # ogcd no longer learns what ogc only allows for
     assert h["ogcd"] <= 0.7 * h["og"] and h["ogcd"] <= 0.8 * h["ogc"], h
     assert m["ogcd"]["final_error_m"]["median"] <= m["ogc"]["final_error_m"]["median"]
     lo, hi = chi2_mean_bounds(3, N_ON)

@@ -10,7 +10,7 @@ paper claims and the data do not show is asserted the other way round (so that
 a change which makes it hold is noticed) and reported in the README:
 
 * odometry's final error is *not* in the tens of centimetres for the typical
-  run here (median ~8 cm, p90 ~20 cm): the mission closes its loop on the
+  run here (median 8.3 cm, p90 22.9 cm on seeds 401-450): the mission closes its loop on the
   robot's own odometry and most Table 1 draws are far from the paper robot's
   corner of the ranges.
 

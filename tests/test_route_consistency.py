@@ -12,7 +12,7 @@ and bumps on; all fused modes on the same sensor stream), asserted:
 
 The rectangle is the paper-claims campaign's (tests/test_paper_claims.py, 50 runs,
 the same seeds). Here N = 8 per route (6 on the random route, three times as long) to
-keep the suite's time (about 30 s on 2 cores); the 20-run campaign the issue's table uses is
+keep the suite's time (43 s on 2 cores alone, about 90 s of wall time inside the suite); the 20-run campaign the issue's table uses is
 ``benchmarks/route_consistency.py`` (its figures in the README). The band of an 8-run
 average is [1.55, 4.92]: wide, but the table before the fixes (ogc at 5.4 and 6.7) is outside it.
 Measured there (20 runs), the route table before the fixes had ogc at 5.4 (umbmark-cw)

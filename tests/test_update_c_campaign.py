@@ -88,7 +88,7 @@ def test_on_the_slippery_floor_ogca_ends_nearer_than_ogc_and_is_consistent(campa
     err = {m: _metric(runs, m, "final_error_m") for m in MODES}
     assert float(np.mean(err["ogca"] - err["ogc"])) < 0.0, {m: np.median(v) for m, v in err.items()}  # run by run
     assert np.median(err["oga"]) <= 1.1 * np.median(err["og"])
-    # the 30 % is the 50-run benchmark's (39 % and 44 %); 8 runs: 18 % (module docstring)
+    # the 30 % is the 50-run benchmark's (39 % and 44 %); 8 runs: 16 % (module docstring)
     assert np.median(err["ogca"]) <= 0.9 * np.median(err["ogc"])
     lo, hi = chi2_mean_bounds(3, N_SLIPPERY)
     for key in ("nees", "nees_mid"):  # the held slip model: ogca consistent; oga (no compass) not overconfident
