@@ -7,7 +7,8 @@ cross-covariance M set per step from ``estimation.model``, then the same
 feedback), checks that both give the same pose, calibration and covariance
 (1e-12, covariance normalised by its diagonal) and reports microseconds per
 step, and the default ogc's (the compass deviation as six consider states: 15) against it in the same
-run. ``bench_batched`` reports filter-steps per second of ``BatchedIKF``.
+run, and og's step with the heading error's second order in its reported covariance against og's without
+it (``og_second_order_ratio``). ``bench_batched`` reports filter-steps per second of ``BatchedIKF``.
 
 FilterPy is a test extra, imported only here; when it is missing the FilterPy
 figures are None and ``note`` says so.
@@ -130,6 +131,7 @@ def bench_ikf_step(n_steps: int = 4000, repeats: int = 3) -> dict[str, float | N
         raise ValueError("repeats must be >= 1")
     cfg = FilterConfig(mode="ogc", unlearnt_deviation="dwell")
     consider = FilterConfig(mode="ogc")
+    og, og_linear = FilterConfig(mode="og"), FilterConfig(mode="og", heading_second_order=False)
     inputs = _inputs(n_steps)
 
     def timed(make, call) -> tuple[float, object]:
@@ -144,7 +146,7 @@ def bench_ikf_step(n_steps: int = 4000, repeats: int = 3) -> dict[str, float | N
         have_filterpy = True
     except ImportError:
         have_filterpy = False
-    project_us = project_step_us = filterpy_us = consider_us = float("inf")
+    project_us = project_step_us = filterpy_us = consider_us = og_us = og_linear_us = float("inf")
     ours = theirs = None
     for _ in range(repeats):
         us, ours = timed(lambda: IndirectKalmanFilter(cfg), lambda f, a: f.advance(*a))
@@ -153,11 +155,18 @@ def bench_ikf_step(n_steps: int = 4000, repeats: int = 3) -> dict[str, float | N
         project_step_us = min(project_step_us, us)
         us, _f = timed(lambda: IndirectKalmanFilter(consider), lambda f, a: f.advance(*a))
         consider_us = min(consider_us, us)
+        # og with the heading error's second order in its reported covariance (second_order.py), and without
+        us, _f = timed(lambda: IndirectKalmanFilter(og), lambda f, a: f.step(*a[:5], None))
+        og_us = min(og_us, us)
+        us, _f = timed(lambda: IndirectKalmanFilter(og_linear), lambda f, a: f.step(*a[:5], None))
+        og_linear_us = min(og_linear_us, us)
         if have_filterpy:
             us, theirs = timed(lambda: _FilterPyIKF(cfg), lambda f, a: f.step(*a))
             filterpy_us = min(filterpy_us, us)
     out: dict[str, float | None | str] = {"project_us": project_us, "project_step_with_result_us": project_step_us,
                                           "consider_us": consider_us, "consider_ratio": consider_us / project_us,
+                                          "og_us": og_us, "og_linear_us": og_linear_us,
+                                          "og_second_order_ratio": og_us / og_linear_us,
                                           "filterpy_us": None, "ratio": None, "max_diff": None, "note": ""}
     if not have_filterpy:
         out["note"] = "filterpy is not installed (pip install -e '.[test]'): FilterPy figures skipped"
@@ -210,6 +219,8 @@ def main(argv: list[str] | None = None) -> int:
           f"  (with StepResult: {r['project_step_with_result_us']:.1f} us)")
     print(f"the default ogc (deviation as consider states, 15 states): {r['consider_us']:.1f} us, "
           f"{r['consider_ratio']:.2f}x the nine-state step")
+    print(f"og with the heading error's second order (with StepResult): {r['og_us']:.1f} us, "
+          f"{r['og_second_order_ratio']:.2f}x og without it ({r['og_linear_us']:.1f} us)")
     if r["filterpy_us"] is None:
         print(r["note"])
     else:

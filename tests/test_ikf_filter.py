@@ -336,6 +336,7 @@ def test_benchmark_project_and_filterpy_agree():
     spec.loader.exec_module(bench)
     r = bench.bench_ikf_step(60)
     assert r["max_diff"] < 1e-12 and r["filterpy_us"] > 0 and r["ratio"] > 0 and r["consider_ratio"] > 0
+    assert r["og_second_order_ratio"] > 0 and r["og_linear_us"] > 0
     rows = bench.bench_batched((1, 4), 5)
     assert [row["n"] for row in rows] == [1, 4] and all(row["steps_per_s"] > 0 for row in rows)
 

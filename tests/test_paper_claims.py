@@ -133,8 +133,9 @@ def test_ogc_final_pose_nees_inside_the_95_percent_band(campaign):
 
 @pytest.mark.parametrize("mode", ["odometry", "gyro", "og"])
 def test_other_modes_are_not_overconfident(campaign, mode):
-    """At the end of the route, measured (seeds 401-450, the seventh stop): odometry 3.06 and gyro 2.70
-    inside the band; og 2.35 *below* it (conservative). The route is closed: errors that close with it (a rectangle
+    """At the end of the route, measured (seeds 401-450, the ninth stop, their reported covariance with the
+    heading error's second order): odometry 2.70 and gyro 2.57 inside the band; og 2.33 *below* it
+    (conservative; 3.06, 2.70 and 2.35 without the second order). The route is closed: errors that close with it (a rectangle
     scaled by a common-mode encoder error still ends at its start) count in P but not in the final
     error. None is above the band; halfway round every mode is inside (next test)."""
     lo, hi = chi2_mean_bounds(3, N_RUNS)

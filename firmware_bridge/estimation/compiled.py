@@ -33,12 +33,14 @@ from typing import Any
 import numpy as np
 
 __all__ = ["AVAILABLE", "CACHE_DIR", "predict_kernel", "scalar_update_kernel", "update_a_vector_kernel", "warm",
-           "cache_dir"]
+           "cache_dir", "second_order_carry_kernel", "second_order_cov_kernel"]
 
 AVAILABLE = False
 predict_kernel = None
 scalar_update_kernel = None
 update_a_vector_kernel = None
+second_order_carry_kernel = None
+second_order_cov_kernel = None
 _warm = False
 #: where the compiled kernels are cached (None: not cached); set when numba is imported
 CACHE_DIR: str | None = None
@@ -72,6 +74,9 @@ def warm() -> None:
         predict_kernel(p, np.zeros((9, 17)))
         scalar_update_kernel(p, np.ones(9), 2.0, 0.0)
         update_a_vector_kernel(p, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+        m2 = np.zeros((2, 9, 9))
+        second_order_carry_kernel(m2, p, p, p)
+        second_order_cov_kernel(m2, p)
         _warm = True
 
 if os.environ.get("FIRMWARE_BRIDGE_NO_JIT", "") not in ("1", "true", "yes"):
@@ -169,7 +174,98 @@ if os.environ.get("FIRMWARE_BRIDGE_NO_JIT", "") not in ("1", "true", "yes"):
             u[6] += c6
             return u, hph
 
+        @_jit
+        def _second_order_carry(m: np.ndarray, f: np.ndarray, p_prev: np.ndarray, p_pred: np.ndarray
+                                ) -> tuple[np.ndarray, bool]:  # pragma: no cover - compiled
+            """``G^T M_c G`` for c = 0, 1, ``G^T = P_pred^-1 F P_prev`` by Cholesky on ``P_pred`` scaled to unit
+            diagonal (second_order.py); ``ok`` False (and M as it was) when that is not positive definite or
+            anything is not finite: the caller's numpy path decides then."""
+            n = p_pred.shape[0]
+            scale = np.empty(n)
+            for i in range(n):
+                v = p_pred[i, i]
+                if not (v > 0.0 and v < np.inf):
+                    return m, False
+                scale[i] = np.sqrt(v)
+            low = np.zeros((n, n))  # Cholesky factor of the correlation matrix
+            for j in range(n):
+                acc = p_pred[j, j] / (scale[j] * scale[j])
+                for k in range(j):
+                    acc -= low[j, k] * low[j, k]
+                if not acc > 0.0:
+                    return m, False
+                d = np.sqrt(acc)
+                low[j, j] = d
+                for i in range(j + 1, n):
+                    acc = p_pred[i, j] / (scale[i] * scale[j])
+                    for k in range(j):
+                        acc -= low[i, k] * low[j, k]
+                    low[i, j] = acc / d
+            gt = np.empty((n, n))
+            col = np.empty(n)
+            for c in range(n):  # column c of (F P_prev) / scale, then the two triangular solves, then / scale
+                for i in range(n):
+                    acc = 0.0
+                    for k in range(n):
+                        fik = f[i, k]
+                        if fik != 0.0:
+                            acc += fik * p_prev[k, c]
+                    col[i] = acc / scale[i]
+                for i in range(n):
+                    acc = col[i]
+                    for k in range(i):
+                        acc -= low[i, k] * col[k]
+                    col[i] = acc / low[i, i]
+                for i in range(n - 1, -1, -1):
+                    acc = col[i]
+                    for k in range(i + 1, n):
+                        acc -= low[k, i] * col[k]
+                    col[i] = acc / low[i, i]
+                for i in range(n):
+                    gt[i, c] = col[i] / scale[i]
+            out = np.empty_like(m)
+            tmp = np.empty((n, n))
+            for c in range(m.shape[0]):
+                for i in range(n):  # tmp = G^T M_c
+                    for j in range(n):
+                        acc = 0.0
+                        for k in range(n):
+                            acc += gt[i, k] * m[c, k, j]
+                        tmp[i, j] = acc
+                for i in range(n):  # out = tmp G, symmetric
+                    for j in range(i, n):
+                        acc = 0.0
+                        for k in range(n):
+                            acc += tmp[i, k] * gt[j, k]
+                        if not (acc - acc == 0.0):  # NaN or inf
+                            return m, False
+                        out[c, i, j] = acc
+                        out[c, j, i] = acc
+            return out, True
+
+        @_jit
+        def _second_order_cov(m: np.ndarray, p: np.ndarray) -> tuple[float, float, float]:  # pragma: no cover
+            """``tr(M_i P M_l P) / 2`` for (i, l) = (0, 0), (0, 1), (1, 1) (second_order.py)."""
+            n = p.shape[0]
+            a = np.empty((2, n, n))
+            for c in range(2):
+                for i in range(n):
+                    for j in range(n):
+                        acc = 0.0
+                        for k in range(n):
+                            acc += m[c, i, k] * p[k, j]
+                        a[c, i, j] = acc
+            xx = xy = yy = 0.0
+            for i in range(n):
+                for j in range(n):
+                    xx += a[0, i, j] * a[0, j, i]
+                    xy += a[0, i, j] * a[1, j, i]
+                    yy += a[1, i, j] * a[1, j, i]
+            return 0.5 * xx, 0.5 * xy, 0.5 * yy
+
         predict_kernel = _predict
+        second_order_carry_kernel = _second_order_carry
+        second_order_cov_kernel = _second_order_cov
         update_a_vector_kernel = _update_a_vector
         scalar_update_kernel = _scalar_update
         AVAILABLE = True

@@ -119,6 +119,12 @@ class Propagator:
         out *= 0.5
         return out
 
+    def transition(self, kind: int) -> np.ndarray:
+        """F of the newest :meth:`predict` of this kind: a read-only view of the work array, valid until the next."""
+        f = self._templates[kind][:, :self._n]
+        f.flags.writeable = False
+        return f
+
     def set_dt(self, dt_s: float) -> None:
         """The parameter-noise entries ``sqrt(q * dt)`` of this step length (recomputed when it changes)."""
         if dt_s != self._dt_s:

@@ -71,7 +71,7 @@ import numpy as np
 from firmware_bridge.angles import wrap_pi
 from firmware_bridge.fast_init import fast_init
 
-from . import accel_update, compiled, deviation, model, unobserved
+from . import accel_update, compiled, deviation, model, second_order, unobserved
 from .blocks import StateBlock, StateLayout
 from .calibration import Calibration
 from .fast import Propagator, scalar_update, scalar_update_consider
@@ -133,6 +133,9 @@ class FilterConfig:
     accel_reset_after_s: float = 1.0
     #: ogc's and ogca's compass deviation (UNLEARNT_DEVIATION): consider states, or the dwell rule
     unlearnt_deviation: str = "consider"
+    #: the modes without a compass (odometry, gyro, og) report a pose covariance with the heading error's
+    #: second order in the position (second_order.py); P, the gains and the estimates are the same either way
+    heading_second_order: bool = True
 
     def __post_init__(self) -> None:
         if self.mode not in MODES:
@@ -295,6 +298,11 @@ class IndirectKalmanFilter:
         self._reported = tuple((k, name) for k, name in enumerate(self.layout.state_names())
                                if N_STATES + k not in consider)
         self._theta_ref = theta  # the start heading: where an "auto" compass offset was captured
+        #: the heading error's second order in the reported position covariance (second_order.py): the
+        #: nine-state modes without update B, whose heading error nothing absolute bounds
+        self._second_order = (second_order.HeadingSecondOrder(N_STATES)
+                              if config.heading_second_order and not extended and not config.update_b_on
+                              and not config.update_c_on else None)
         self._dwell = model.HeadingDwell(math.radians(config.noise.compass_decorrelation_deg))  # ogc
         self._deviation_m2 = config.deviation_second_moments()
         self._kind = KIND_GYRO_HEADING if config.mode == "gyro" else KIND_ODOMETRY
@@ -367,7 +375,10 @@ class IndirectKalmanFilter:
         g_entries = model.noise_entries(inc)
         variances = model.noise_variances(inc, noise)
         if not self.layout.extended:
+            p_prev = self.P
             self.P = self._prop.predict(self.P, inc.kind, model.transition_entries(inc), g_entries, variances)
+            if self._second_order is not None:
+                self._second_order.predict(p_prev, self._prop.transition(inc.kind), self.P)
         else:
             self.P = self._prop.predict(self.P, inc.kind, model.transition_entries(inc), g_entries, variances,
                                         self.layout.coupling_values(inc))
@@ -656,7 +667,12 @@ class IndirectKalmanFilter:
         valid = (math.isfinite(float(p.sum())) and min(diag) >= 0.0
                  and math.isfinite(n.x_m + n.y_m + n.theta_rad))
         sig = [math.sqrt(abs(v)) if math.isfinite(v) else math.nan for v in diag]
-        cov = (tuple(rows[0][:3]), tuple(rows[1][:3]), tuple(rows[2][:3]))
+        if self._second_order is None:
+            cov = (tuple(rows[0][:3]), tuple(rows[1][:3]), tuple(rows[2][:3]))
+        else:  # the position block with the heading error's second order (second_order.py); P itself unchanged
+            xx, xy, yy = self._second_order.pose_covariance(p)
+            r0, r1 = rows[0], rows[1]
+            cov = ((r0[0] + xx, r0[1] + xy, r0[2]), (r1[0] + xy, r1[1] + yy, r1[2]), tuple(rows[2][:3]))
         extra: dict[str, float] = {}
         extra_sigma: dict[str, float] = {}
         if self.layout.extended:

@@ -127,7 +127,8 @@ def filter_config_from(cfg: BridgeConfig, mode: str) -> FilterConfig:
                         # update C (oga, ogca; estimation/accel_update.py): its gate, where the sensor sits
                         gate_c_chi2=cfg.filter.gate_c_chi2, accel_reset_after_s=cfg.filter.accel_reset_after_s,
                         accel_lever_arm_m=(cfg.accel.lever_arm_m[0], cfg.accel.lever_arm_m[1]),
-                        unlearnt_deviation=cfg.filter.unlearnt_deviation)
+                        unlearnt_deviation=cfg.filter.unlearnt_deviation,
+                        heading_second_order=cfg.filter.heading_second_order)
 
 
 def build_filters(cfg: BridgeConfig, modes: list[str], calibration: Calibration | None = None
