@@ -192,8 +192,9 @@ class FilterSection:
     # ogc, ogca: the compass deviation they do not learn, carried as consider states ("consider", with ogcd's prior
     # above) or the nine-state filter's dwell rule ("dwell": tune's batched filter, the last round's ogc)
     unlearnt_deviation: str = field(default="consider", metadata=_opt(_choice("consider", "dwell")))
-    # odometry, gyro, og: the reported pose covariance carries the heading error's second order in the
-    # position (estimation/second_order.py); the filter's P, gains and estimates are the same either way
+    # odometry, gyro, og (the nine-state modes without update B or C): the reported pose covariance carries
+    # the heading error's second order in the position (estimation/second_order.py); the filter's P, gains
+    # and estimates are the same either way
     heading_second_order: bool = True
     # Overrides of estimation.noise.NoiseConfig fields, by name (checked against that dataclass).
     noise: dict[str, float] = field(default_factory=dict)

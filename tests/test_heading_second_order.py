@@ -151,3 +151,29 @@ def test_the_compiled_kernels_equal_the_numpy_expressions():
     assert not ok and carried is fast_path._m
     fast_path.predict(singular, f, singular)
     assert all(math.isfinite(v) for v in fast_path.pose_covariance(singular))
+
+
+def test_the_first_step_compiles_nothing_more_than_warm_did():
+    """warm() compiles the carry for the array type the filter passes (a read-only view of the propagator's
+    work array): the first tick must not fall on a compile (about a second with an empty cache). In a fresh
+    process, where nothing else has called the kernels yet."""
+    import subprocess
+    import sys
+
+    from firmware_bridge.estimation import compiled
+
+    if not compiled.AVAILABLE:
+        pytest.skip("numba is not available")
+    code = """
+from firmware_bridge.estimation import compiled
+from firmware_bridge.estimation.ikf import FilterConfig, IndirectKalmanFilter
+f = IndirectKalmanFilter(FilterConfig(mode="og"))  # warms the kernels
+kernels = (compiled.second_order_carry_kernel, compiled.second_order_cov_kernel)
+before = [len(k.signatures) for k in kernels]
+for i in range(3):
+    f.step(0.1 * (i + 1), 0.1, 0.02, 0.021, 0.0028, None)
+print(before, [len(k.signatures) for k in kernels])
+"""
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300, check=True)
+    before, after = out.stdout.strip().split("] [")
+    assert before + "]" == "[" + after, out.stdout

@@ -75,7 +75,9 @@ def warm() -> None:
         scalar_update_kernel(p, np.ones(9), 2.0, 0.0)
         update_a_vector_kernel(p, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
         m2 = np.zeros((2, 9, 9))
-        second_order_carry_kernel(m2, p, p, p)
+        f = np.zeros((9, 17))[:, :9]  # the type the filter passes: Propagator.transition's read-only view
+        f.flags.writeable = False
+        second_order_carry_kernel(m2, f, p, p)
         second_order_cov_kernel(m2, p)
         _warm = True
 

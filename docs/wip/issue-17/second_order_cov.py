@@ -114,7 +114,9 @@ def one(seed: int) -> dict[str, tuple[float, float, float]]:
     from firmware_bridge.config import default_config
     from firmware_bridge.runtime import simulate as sim
     _STATIONS.clear()
-    cfg = default_config()
+    import dataclasses as _dc
+    cfg = default_config()  # the filter's own term off: this script adds its prototype of it (merged: second_order.py)
+    cfg = cfg.replace(filter=_dc.replace(cfg.filter, heading_second_order=False))
     if args.noise:
         import dataclasses
         import json
