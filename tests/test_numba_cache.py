@@ -49,6 +49,6 @@ def test_warming_the_kernels_writes_the_user_cache_and_nothing_in_the_package(tm
     assert cache == str(tmp_path / "firmware-bridge" / "numba")
     assert numba_setting == "''"  # numba's own setting, for other code in the process, left as it was
     assert {p.name.split("-")[0] for p in Path(cache).rglob("*.nbi")} == {
-        "compiled._predict", "compiled._scalar_update", "compiled._update_a_vector", "compiled._second_order_carry",
-        "compiled._second_order_cov"}
+        "compiled._predict", "compiled._scalar_update", "compiled._update_a_vector", "compiled._sparse_f_times",
+        "compiled._second_order_carry", "compiled._second_order_cov"}
     assert in_package() == before

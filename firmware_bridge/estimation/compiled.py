@@ -104,19 +104,26 @@ if os.environ.get("FIRMWARE_BRIDGE_NO_JIT", "") not in ("1", "true", "yes"):
                 numba.config.CACHE_DIR = saved
 
         @_jit
-        def _predict(p: np.ndarray, m: np.ndarray) -> np.ndarray:  # pragma: no cover - compiled
-            """``F P F^T + N N^T`` with ``M = [F | N]`` (9 x n), exactly symmetric."""
+        def _sparse_f_times(m: np.ndarray, p: np.ndarray) -> np.ndarray:  # pragma: no cover - compiled
+            """``F P`` for ``F`` the first ``n`` columns of ``m`` (mostly zeros: the zero entries are skipped)."""
             ns = p.shape[0]
-            nc = m.shape[1]
-            a = np.empty((ns, ns))
-            for i in range(ns):  # A = F P
-                for j in range(ns):
+            a = np.empty((ns, p.shape[1]))
+            for i in range(ns):
+                for j in range(p.shape[1]):
                     acc = 0.0
                     for k in range(ns):
                         fik = m[i, k]
                         if fik != 0.0:
                             acc += fik * p[k, j]
                     a[i, j] = acc
+            return a
+
+        @_jit
+        def _predict(p: np.ndarray, m: np.ndarray) -> np.ndarray:  # pragma: no cover - compiled
+            """``F P F^T + N N^T`` with ``M = [F | N]`` (9 x n), exactly symmetric."""
+            ns = p.shape[0]
+            nc = m.shape[1]
+            a = _sparse_f_times(m, p)  # A = F P
             out = np.empty((ns, ns))
             for i in range(ns):  # A F^T + N N^T, upper triangle, mirrored
                 for j in range(i, ns):
@@ -203,16 +210,12 @@ if os.environ.get("FIRMWARE_BRIDGE_NO_JIT", "") not in ("1", "true", "yes"):
                     for k in range(j):
                         acc -= low[i, k] * low[j, k]
                     low[i, j] = acc / d
+            fp = _sparse_f_times(f, p_prev)
             gt = np.empty((n, n))
             col = np.empty(n)
             for c in range(n):  # column c of (F P_prev) / scale, then the two triangular solves, then / scale
                 for i in range(n):
-                    acc = 0.0
-                    for k in range(n):
-                        fik = f[i, k]
-                        if fik != 0.0:
-                            acc += fik * p_prev[k, c]
-                    col[i] = acc / scale[i]
+                    col[i] = fp[i, c] / scale[i]
                 for i in range(n):
                     acc = col[i]
                     for k in range(i):

@@ -299,10 +299,9 @@ class IndirectKalmanFilter:
                                if N_STATES + k not in consider)
         self._theta_ref = theta  # the start heading: where an "auto" compass offset was captured
         #: the heading error's second order in the reported position covariance (second_order.py): the
-        #: nine-state modes without update B, whose heading error nothing absolute bounds
+        #: nine-state modes (update C's have its block) without update B, whose heading error nothing bounds
         self._second_order = (second_order.HeadingSecondOrder(N_STATES)
-                              if config.heading_second_order and not extended and not config.update_b_on
-                              and not config.update_c_on else None)
+                              if config.heading_second_order and not extended and not config.update_b_on else None)
         self._dwell = model.HeadingDwell(math.radians(config.noise.compass_decorrelation_deg))  # ogc
         self._deviation_m2 = config.deviation_second_moments()
         self._kind = KIND_GYRO_HEADING if config.mode == "gyro" else KIND_ODOMETRY
