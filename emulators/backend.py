@@ -77,13 +77,21 @@ def emulate(device: str, *, tcp: tuple[str, int] | None, pty: str | None, stop_e
     """
     from emulators.serve import pioneer_factory, serve_pty, serve_tcp
     from emulators.world import World, WorldParams
+    from firmware_bridge.runtime.clock import RealClock
 
     if device != "pioneer":
         raise UnknownBackend(f"unknown device {device!r}; valid: pioneer")
     params = WorldParams.paper(world_seed) if world_seed is not None else WorldParams()
-    body = World(params)
-    factory = pioneer_factory(body=body, name="firmware-bridge")
-    if tcp is not None:
-        serve_tcp(tcp[0], tcp[1], factory, stop_event, on_ready)
-    else:
-        serve_pty(pty, factory, stop_event, on_ready)
+    # the world starts now on the clock the sessions run on: a world at t = 0 of the monotonic clock
+    # had the first client's first packet integrate the machine's whole uptime (seconds of CPU, 1 ms steps)
+    clock = RealClock()
+    body = World(params, clock=clock)
+    try:
+        factory = pioneer_factory(body=body, name="firmware-bridge")
+        if tcp is not None:
+            serve_tcp(tcp[0], tcp[1], factory, stop_event, on_ready, clock=clock)
+        else:
+            serve_pty(pty, factory, stop_event, on_ready, clock=clock)
+    finally:
+        body.close()
+        clock.close()

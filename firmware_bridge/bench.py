@@ -18,7 +18,7 @@ against a baseline run in the same process, or a throughput with its baseline)::
                    (reading the ADXL345's FIFO)
 
 The benchmark code lives in ``benchmarks/`` of a source checkout (loaded from
-there by path; an installed wheel has no benchmarks and says so in each row).
+there by path; an installed wheel has no benchmarks: the command then exits 2 with one line).
 FilterPy is a test extra: without it the ikf_step row says so instead of failing.
 
 ``run_benchmarks(quick)`` returns the JSON document (``--json``)::
@@ -339,6 +339,11 @@ def _finite(value: Any) -> Any:
 
 def bench_command(args: Any) -> int:
     """CLI entry: ``firmware-bridge bench [--quick] [--json]``."""
+    if not _BENCH_DIR.is_dir():  # an installed wheel: every row would say so; one line instead (exit 2)
+        from firmware_bridge.errors import UsageError
+
+        raise UsageError("bench needs a source checkout installed in place: its benchmarks/ folder is not "
+                         "beside this install; in a clone of the repository, pip install -e '.[test]'")
     quiet = bool(getattr(args, "json", False))
     loggers = [logging.getLogger(name) for name in ("firmware_bridge", "emulators")]
     levels = [lg.level for lg in loggers]

@@ -277,6 +277,16 @@ def _check_combinations(args: argparse.Namespace) -> None:
         error(f"argument --workers: the cluster at {executor} has its own workers (--workers is for local and dask)")
     if args.command == "replay":
         _check_replay(args, error)
+    if args.command == "capture" and getattr(args, "file", None) is not None:
+        if os.path.isdir(args.file):
+            error(f"argument FILE: {args.file} is a folder; give one capture (.pcapng)")
+        if not os.path.isfile(args.file):
+            error(f"argument FILE: {args.file}: no such capture")
+    outputs, inputs = _command_files(args)
+    from firmware_bridge.runtime.outputs import clash_problem
+
+    if problem := clash_problem(outputs, inputs):
+        error(f"argument {problem}")
     if args.command == "tune":
         from firmware_bridge.cluster.fleet import fleet_captures
         from firmware_bridge.tuning.variants import check_varies
@@ -286,6 +296,24 @@ def _check_combinations(args: argparse.Namespace) -> None:
             check_varies(args.vary, args.sample)
         except argparse.ArgumentTypeError as exc:
             error(str(exc))
+
+
+def _command_files(args: argparse.Namespace) -> tuple[list[tuple[str, str | None]], list[tuple[str, str | None]]]:
+    """The files a command writes and reads, as (option, path), for the clash check (runtime/outputs.py)."""
+    def opts(*names: str) -> list[tuple[str, str | None]]:
+        return [(f"--{n}", getattr(args, n, None)) for n in names]
+
+    if args.command == "run":
+        return opts("out", "capture", "mcap"), []
+    if args.command == "simulate":
+        return opts("summary", "plot", "capture", "mcap"), []
+    if args.command == "replay":
+        if args.fleet:
+            return opts("summary"), [("", path) for path in args.captures]
+        return opts("out", "mcap"), [("", args.file)]
+    if args.command == "capture" and args.capture_command == "export":
+        return opts("csv", "mcap"), [("", args.file)]
+    return [], []
 
 
 def _check_replay(args: argparse.Namespace, error: Any) -> None:
@@ -374,8 +402,15 @@ def _dispatch(args: argparse.Namespace) -> int:
             sys.stdout.write(example_config_text())
             return 0
         from firmware_bridge.config import check_transports
+        from firmware_bridge.runtime.daemon import check_outputs, daemon_outputs
 
-        check_transports(load_config(args.file))
+        cfg = load_config(args.file)
+        check_transports(cfg)
+        check_outputs(cfg, daemon_outputs(cfg, out=None, capture_path=None))  # as `run` checks them
+        if cfg.calibration.file and os.path.isfile(cfg.calibration.file):
+            from firmware_bridge.estimation.calibration import Calibration
+
+            Calibration.load(cfg.calibration.file)  # read at the start of `run`: malformed is the config's fault
         print(f"{args.file}: ok")
         return 0
     if args.command == "run":
@@ -406,6 +441,9 @@ def _dispatch(args: argparse.Namespace) -> int:
             from firmware_bridge.capture.inspect import format_inspection, inspect_capture
 
             report = inspect_capture(args.file)
+            if not report["records"]:  # nothing readable: as replay and export say of it (exit 2)
+                why = report["warnings"][0] if report["warnings"] else f"{args.file}: no packets in it"
+                raise CaptureError(f"nothing to inspect: {why}")
             print(json.dumps(report, indent=2, default=str) if args.json else format_inspection(report))
             return 0
         from firmware_bridge.capture.export import export_csv, export_mcap
@@ -427,7 +465,15 @@ def _dispatch(args: argparse.Namespace) -> int:
             target.commit()
             print(f"{args.csv}: {n} rows", file=sys.stderr)
         if args.mcap:
-            n = export_mcap(args.file, args.mcap, cfg)
+            target = AtomicFile(args.mcap, mode="wb")  # as the CSV: no half-written MCAP after a failure
+            try:
+                n = export_mcap(args.file, str(target.temp_path), cfg)
+                if n == 0:
+                    raise CaptureError("nothing to export: no message came out of it", path=args.file)
+            except BaseException:
+                target.discard()
+                raise
+            target.commit()
             print(f"{args.mcap}: {n} messages", file=sys.stderr)
         return 0
     if args.command == "replay":

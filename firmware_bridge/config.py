@@ -26,6 +26,7 @@ from pathlib import Path
 from typing import Any
 
 from firmware_bridge.errors import ConfigError
+from firmware_bridge.protocols.ads1115 import PGA_FS_V
 
 __all__ = [
     "BridgeConfig", "RobotConfig", "CompassConfig", "GyroConfig", "AccelConfig", "FilterSection", "SchedulerConfig",
@@ -69,6 +70,11 @@ def _one_of(*values: Any, show=repr):
     def check(v: Any) -> str | None:
         return None if v in values else f"must be one of {', '.join(show(x) for x in values)}"
     return check
+
+
+def _rotation_bytes(v: int) -> str | None:
+    """0 (no rotation) or a file size the capture writer can rotate at (capture/writer.py: its blocks)."""
+    return None if v == 0 or v >= 4096 else "must be 0 (no rotation) or at least 4096 bytes"
 
 
 def _lever_arm(v: list[float]) -> str | None:
@@ -140,7 +146,7 @@ class GyroConfig:
     transport: str = "emu:i2c"
     address: int = field(default=0x48, metadata=_opt(_range(0x03, 0x77)))
     rate_hz: float = field(default=100.0, metadata=_opt(_range(1, 1000)))
-    adc_full_scale_v: float = field(default=6.144, metadata=_opt(_range(0.256, 6.144)))
+    adc_full_scale_v: float = field(default=6.144, metadata=_opt(_one_of(*sorted(set(PGA_FS_V)), show=lambda v: f"{v:g}")))
     null_v: float = field(default=2.5, metadata=_opt(_range(0, 5)))
     scale_v_per_deg_s: float = field(default=0.020, metadata=_opt(_range(0, 1, open_lo=True)))
     supply_v: float = field(default=5.0, metadata=_opt(_range(3, 6)))
@@ -228,7 +234,7 @@ class SinksConfig:
 @dataclass(frozen=True)
 class CaptureConfig:
     file: str = ""  # "run.pcapng"; "" = no capture
-    max_bytes: int = field(default=0, metadata=_opt(_range(0)))  # 0 = no rotation
+    max_bytes: int = field(default=0, metadata=_opt(_rotation_bytes))  # 0 = no rotation
     can_log: str = ""  # also write the CAN side through python-can (".blf", ".asc", ".log")
 
 

@@ -23,6 +23,7 @@ Every class mixes in the stdlib type a caller would naturally catch, so that
     │   └── SensorStale(DeviceError)                  no good reading within the freshness limit
     ├── CaptureError(BridgeError, ValueError)         malformed capture or log (names offset)
     ├── OutputInUse(BridgeError, BlockingIOError)     another process holds an output's lock (names pid)
+    ├── OutputFailed(BridgeError, OSError)            an output could not be written on (disk full, removed)
     ├── UsageError(BridgeError, ValueError)           an option that cannot be honoured (missing extra, unwritable output)
     └── EstimationError(BridgeError, ArithmeticError) the filter lost positive definiteness etc.
 
@@ -155,6 +156,11 @@ class OutputInUse(BridgeError, BlockingIOError):
         self.pid = pid
         holder = f"pid {pid}" if pid is not None else "a process whose pid is not known"
         super().__init__(f"{path}: in use by another firmware-bridge ({holder}); give each one its own file")
+
+
+class OutputFailed(BridgeError, OSError):
+    """Writing an output failed part-way (the disk filled up, the file system went away): a fault of the
+    run (exit 1), not of its input or options. The message names the file."""
 
 
 class UsageError(BridgeError, ValueError):

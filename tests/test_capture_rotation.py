@@ -13,7 +13,7 @@ from firmware_bridge.capture import linktypes as lt
 from firmware_bridge.capture.pcapng import BLOCK_SHB, PcapngReader
 from firmware_bridge.capture.reader import capture_files, read_capture
 from firmware_bridge.capture.writer import SIM_EPOCH_NS, CaptureWriter, rotated_path
-from firmware_bridge.errors import CaptureError
+from firmware_bridge.errors import CaptureError, OutputFailed
 from firmware_bridge.runtime.clock import RealClock, SimClock
 
 
@@ -199,10 +199,11 @@ def test_disk_full_is_counted_and_reported_at_close(threaded):
     for i in range(3):
         w.write(ser, None, bytes([i]))
     if not threaded:
-        with pytest.raises(CaptureError):
+        with pytest.raises(OutputFailed):
             w.flush()
-    with pytest.raises(CaptureError) as info:
+    with pytest.raises(OutputFailed) as info:  # the run's fault (exit 1), not a malformed input (CaptureError)
         w.close()
     assert "No space" in str(info.value)
+    assert not isinstance(info.value, CaptureError)
     if not threaded:
         assert w.write(ser, None, b"late") is False

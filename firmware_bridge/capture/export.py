@@ -99,6 +99,9 @@ def export_csv(capture_path: str | os.PathLike[str], out_csv: str | os.PathLike[
     if station.accel_feed is not None:
         station.accel_feed.add_listener(lambda s: on_sample("accel", s, ticking()))
     result = replay.run()
+    if not rows:  # a sensor log with a header only would read as bad input where it is used: say it here
+        raise CaptureError("nothing to export: no sensor sample after the start-up in it (empty, or truncated "
+                           "before the first tick)", path=os.fspath(capture_path))
     meta = {"wheelbase_m": dcfg.robot.wheelbase_m, "rate_hz": dcfg.scheduler.rate_hz}
     if station.compass is not None and station.compass.heading_offset_deg is not None:
         meta["compass_offset_deg"] = station.compass.heading_offset_deg

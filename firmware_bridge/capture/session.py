@@ -213,7 +213,7 @@ class CaptureSession:
         return {**self.writer.stats, "ticks": self.ticks, "interfaces": sorted(self._ifaces)}
 
     def close(self) -> None:
-        """Flush and close the file (idempotent; CaptureError if the disk failed)."""
+        """Flush and close the file (idempotent; OutputFailed if the disk failed)."""
         if self._closed:
             return
         self._closed = True

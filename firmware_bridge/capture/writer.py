@@ -35,7 +35,7 @@ from typing import Any
 
 from firmware_bridge.capture import linktypes
 from firmware_bridge.capture.pcapng import EPB_INBOUND, EPB_OUTBOUND, epb_block, idb_block, shb_block
-from firmware_bridge.errors import CaptureError
+from firmware_bridge.errors import OutputFailed
 from firmware_bridge.runtime.clock import Clock
 
 __all__ = ["SIM_EPOCH_NS", "CaptureWriter", "rotated_path"]
@@ -127,7 +127,7 @@ class CaptureWriter:
         block = idb_block(linktype, name)
         with self._lock:
             if self._closed or self.last_exception is not None:
-                raise CaptureError("capture writer is closed or failed", path=str(self.path))
+                raise OutputFailed(f"{self.path}: capture writer is closed or failed")
             for known_id, (known, known_type) in enumerate(self._interfaces):
                 if known == name:
                     if known_type != linktype:
@@ -190,7 +190,7 @@ class CaptureWriter:
             self._dropped += 1
 
     def flush(self) -> None:
-        """Synchronous mode: write what is pending now (CaptureError if that fails). Threaded: no-op."""
+        """Synchronous mode: write what is pending now (OutputFailed if that fails). Threaded: no-op."""
         if not self.threaded:
             with self._lock:
                 if self.last_exception is not None:
@@ -199,7 +199,7 @@ class CaptureWriter:
                     self._flush_pending()
                 except OSError as exc:
                     self.last_exception = exc
-                    raise CaptureError(f"capture write failed: {exc}", path=str(self.path)) from exc
+                    raise OutputFailed(f"{self.path}: capture write failed: {exc}") from exc
 
     @property
     def stats(self) -> dict[str, Any]:
@@ -237,8 +237,7 @@ class CaptureWriter:
                 self.last_exception = exc
         self._close_file()
         if self.last_exception is not None:
-            raise CaptureError(f"capture writer failed: {self.last_exception}",
-                               path=str(self.path)) from self.last_exception
+            raise OutputFailed(f"{self.path}: capture writer failed: {self.last_exception}") from self.last_exception
 
     def __enter__(self) -> CaptureWriter:
         return self

@@ -223,7 +223,8 @@ class NoiseConfig:
 
 
 #: figures that divide or that a state block needs non-zero: a length of 0, a period of 0 are not "off"
-STRICTLY_POSITIVE_FIGURES = frozenset({"accel_slip_length_m", "compass_update_period_s"})
+STRICTLY_POSITIVE_FIGURES = frozenset({"accel_slip_length_m", "compass_update_period_s",
+                                       "compass_residual_std_deg"})  # the standstill offset prior is a multiple of it
 
 
 def figure_problem(name: str, value: object) -> str | None:

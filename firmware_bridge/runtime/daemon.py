@@ -49,7 +49,7 @@ from firmware_bridge.config import BridgeConfig
 from firmware_bridge.errors import ConfigError
 from firmware_bridge.runtime.assembly import Station, build_station
 from firmware_bridge.runtime.clock import RealClock
-from firmware_bridge.runtime.outputs import lock_outputs, output_problem
+from firmware_bridge.runtime.outputs import clash_problem, lock_outputs, output_problem
 from firmware_bridge.runtime.sinks import CanPoseSink, CsvSink, JsonLinesSink, Sink, SinkSet, UdpSink
 from firmware_bridge.transport import open_can
 from firmware_bridge.transport.registry import load_plugin, parse_url
@@ -185,10 +185,12 @@ def _status_line(snap: dict[str, Any], *, final: bool = False) -> str:
             f"drops={ {k: v['dropped'] for k, v in snap['sinks'].items()} }")
 
 
-def daemon_outputs(cfg: BridgeConfig, *, out: str | None, capture_path: str | None) -> list[tuple[str, str]]:
+def daemon_outputs(cfg: BridgeConfig, *, out: str | None, capture_path: str | None,
+                   mcap: str | None = None) -> list[tuple[str, str]]:
     """The files a daemon run writes, as ``(where it was given, path)``: locked while it runs."""
     outputs = [("--out" if out is not None else "sinks.jsonl", out if out is not None else cfg.sinks.jsonl),
                ("sinks.csv", cfg.sinks.csv),
+               ("--mcap" if mcap else "sinks.mcap", mcap or cfg.sinks.mcap),
                ("--capture" if capture_path else "capture.file", capture_path or cfg.capture.file),
                ("capture.can_log", cfg.capture.can_log if (capture_path or cfg.capture.file) else ""),
                ("calibration.file", cfg.calibration.file)]
@@ -205,6 +207,9 @@ def check_outputs(cfg: BridgeConfig, outputs: list[tuple[str, str]]) -> None:
         problem = output_problem(path)
         if problem:
             raise ConfigError(problem, key=where, source=cfg.source)
+    clash = clash_problem(outputs)
+    if clash:  # two keys (or an option and a key) naming one file: each writer would wreck the other's
+        raise ConfigError(clash, source=cfg.source)
 
 
 def run_daemon(cfg: BridgeConfig, *, duration_s: float | None = None, out: str | None = None,
@@ -228,7 +233,7 @@ def run_daemon(cfg: BridgeConfig, *, duration_s: float | None = None, out: str |
                    foxglove=bool(cfg.sinks.foxglove if foxglove is None else foxglove))
     if duration_s is not None and not duration_s > 0:
         raise ValueError(f"duration_s must be > 0, got {duration_s!r}")
-    outputs = daemon_outputs(cfg, out=out, capture_path=capture_path)
+    outputs = daemon_outputs(cfg, out=out, capture_path=capture_path, mcap=mcap)
     check_outputs(cfg, outputs)
     with lock_outputs([path for _where, path in outputs]):
         return _run_locked(cfg, duration_s=duration_s, out=out, capture_path=capture_path, status_json=status_json,

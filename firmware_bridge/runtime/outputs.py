@@ -9,7 +9,15 @@ folders. :func:`output_problem` says what is wrong with a path, or None.
 Files written in one go (a replay's estimates, an export, ``simulate``'s files)
 go through :func:`atomic_write` / :class:`AtomicFile`: a temporary name in the same
 folder, renamed over the target only on success, removed on failure, so a failed
-command leaves neither a 0-byte nor a half-written file behind.
+command leaves neither a 0-byte nor a half-written file behind. A target that exists
+and is not a regular file (``/dev/null``, a FIFO, a terminal) is written in place:
+a rename would replace the device node with a file.
+
+One command's files are distinct (:func:`clash_problem`): an output that is one of
+the command's inputs (``replay X --out X`` would destroy the capture it reads), or
+two outputs that are one file (``--out F --capture F``), is a usage error naming
+both, before anything is written. Two spellings of one file are one file; device
+nodes such as ``/dev/null`` may be named any number of times.
 
 A daemon's outputs are locked while it runs (:class:`OutputLock`): ``fcntl.flock``
 on ``PATH.lock`` beside the output, which holds the owner's pid; a second
@@ -24,14 +32,16 @@ import errno
 import fcntl
 import functools
 import os
+import stat as stat_
 import tempfile
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import IO, Any
 
 from firmware_bridge.errors import OutputInUse
 
-__all__ = ["output_problem", "dir_output_problem", "AtomicFile", "atomic_write", "OutputLock", "lock_outputs"]
+__all__ = ["output_problem", "dir_output_problem", "clash_problem", "AtomicFile", "atomic_write", "OutputLock",
+           "lock_outputs"]
 
 
 def output_problem(path: str | os.PathLike[str], *, allow_stdout: bool = False) -> str | None:
@@ -54,6 +64,42 @@ def output_problem(path: str | os.PathLike[str], *, allow_stdout: bool = False) 
     return None
 
 
+def _identity(path: str) -> tuple[object, ...] | None:
+    """What makes two paths one file: the inode of an existing regular file, else the resolved path; None
+    for what is not a file to clash on (stdout's ``-``, an empty name, a device node, a FIFO)."""
+    if not path or path == "-":
+        return None
+    try:
+        st = os.stat(path)
+    except OSError:
+        return ("path", os.path.realpath(path))
+    if not stat_.S_ISREG(st.st_mode):
+        return None
+    return ("inode", st.st_dev, st.st_ino)
+
+
+def clash_problem(outputs: Sequence[tuple[str, str | None]], inputs: Sequence[tuple[str, str | None]] = ()
+                  ) -> str | None:
+    """Why these (name, path) outputs cannot all be written next to these inputs, or None: an output that is
+    an input, or two outputs that are one file (module docstring). Empty paths and ``-`` are skipped."""
+    seen: dict[tuple[object, ...], str] = {}
+    for _where, path in inputs:
+        key = _identity(path or "")
+        if key is not None:
+            seen.setdefault(key, f"the input {path}")
+    for where, path in outputs:
+        key = _identity(path or "")
+        if key is None:
+            continue
+        other = seen.get(key)
+        if other is not None:
+            if other.startswith("the input "):
+                return f"{where} {path} is {other}: it would be overwritten"
+            return f"{where} and {other} are the same file ({path}): give each its own"
+        seen[key] = where
+    return None
+
+
 def dir_output_problem(path: str | os.PathLike[str]) -> str | None:
     """Why ``path`` cannot be an output folder (it may exist; its parent must), or None."""
     p = Path(os.fspath(path))
@@ -69,7 +115,9 @@ def dir_output_problem(path: str | os.PathLike[str]) -> str | None:
 
 class AtomicFile:
     """A file written under a temporary name in the target's folder; :meth:`commit` renames it
-    over the target, :meth:`discard` removes it. Opened at the first :meth:`open` call."""
+    over the target, :meth:`discard` removes it. Opened at the first :meth:`open` call, which also
+    takes the target's :class:`OutputLock` until the commit or discard (OutputInUse while a running
+    daemon writes that file: a replay's estimates must not replace its records)."""
 
     def __init__(self, path: str | os.PathLike[str], mode: str = "w", **open_kwargs: Any) -> None:
         self.path = Path(os.fspath(path))
@@ -77,6 +125,8 @@ class AtomicFile:
         self._open_kwargs = open_kwargs
         self._tmp: Path | None = None
         self._fh: IO[Any] | None = None
+        self._in_place = _is_special(self.path)
+        self._lock: OutputLock | None = None
 
     @property
     def opened(self) -> bool:
@@ -90,8 +140,17 @@ class AtomicFile:
         return self._tmp
 
     def open(self) -> IO[Any]:
+        if self._fh is None and self._in_place:  # a device node or FIFO: written where it is (module docstring)
+            self._tmp = self.path
+            self._fh = open(self.path, self._mode, **self._open_kwargs)
         if self._fh is None:
-            fd, tmp = tempfile.mkstemp(prefix=f".{self.path.name}.", suffix=".tmp", dir=self.path.parent)
+            if self._lock is None:
+                self._lock = OutputLock(self.path).acquire()
+            try:
+                fd, tmp = tempfile.mkstemp(prefix=f".{self.path.name}.", suffix=".tmp", dir=self.path.parent)
+            except BaseException:
+                self._unlock()
+                raise
             self._tmp = Path(tmp)
             self._fh = os.fdopen(fd, self._mode, **self._open_kwargs)
         return self._fh
@@ -101,18 +160,41 @@ class AtomicFile:
         fh = self.open()
         fh.close()
         assert self._tmp is not None
+        if self._in_place:
+            self._tmp = None
+            return
         os.chmod(self._tmp, 0o666 & ~_umask())
         os.replace(self._tmp, self.path)
         self._tmp = None
+        self._unlock()
+
+    def _unlock(self) -> None:
+        if self._lock is not None:
+            self._lock.release()
+            self._lock = None
 
     def discard(self) -> None:
         """Close and remove the temporary file; the target is left as it was. Idempotent."""
         if self._fh is not None and not self._fh.closed:
-            self._fh.close()
+            with contextlib.suppress(OSError):  # a device that refused the write refuses the flush too
+                self._fh.close()
+        if self._in_place:
+            self._tmp = None
+            return
         if self._tmp is not None:
             with contextlib.suppress(FileNotFoundError):
                 self._tmp.unlink()
             self._tmp = None
+        self._unlock()
+
+
+def _is_special(path: Path) -> bool:
+    """The path exists and is not a regular file (a device node, a FIFO, a socket): not to be renamed over."""
+    try:
+        mode = os.stat(path).st_mode
+    except OSError:
+        return False
+    return not (stat_.S_ISREG(mode) or stat_.S_ISDIR(mode))
 
 
 @functools.cache

@@ -1,0 +1,231 @@
+"""What the tenth stop's stranger test found, each as the mistake a user makes and the one line it gets:
+
+an output that is the command's own input, two outputs that are one file, a device node given as an
+output (written in place, never replaced by a file), a replay writing a file a running daemon holds,
+configs that `config check` passed and `run` then refused with a traceback, empty or missing captures
+given to `capture inspect` / `export`, and `emulate`'s world starting at the clock's zero (the first
+TCP client's first packet integrated the machine's uptime)."""
+
+from __future__ import annotations
+
+import os
+import stat
+import threading
+
+import pytest
+
+from firmware_bridge.cli import main
+from firmware_bridge.errors import OutputInUse
+from firmware_bridge.runtime.outputs import AtomicFile, OutputLock, atomic_write, clash_problem
+from firmware_bridge.runtime.simulate import RunSpec, simulate_run
+
+
+@pytest.fixture(scope="module")
+def capture(tmp_path_factory):
+    path = tmp_path_factory.mktemp("cap") / "sim.pcapng"
+    simulate_run(RunSpec(route="rectangle", modes=("og",), capture_path=str(path)))
+    return path
+
+
+def _run(argv, capsys):
+    code = main(argv)
+    return code, capsys.readouterr().err.strip().splitlines()
+
+
+# -- clash_problem, the rule ------------------------------------------------------------------------------
+
+def test_an_output_that_is_an_input_is_named_with_both_spellings(tmp_path):
+    src = tmp_path / "a.pcapng"
+    src.write_bytes(b"x")
+    other = tmp_path / "sub" / ".." / "a.pcapng"
+    (tmp_path / "sub").mkdir()
+    why = clash_problem([("--out", str(other))], [("", str(src))])
+    assert why is not None and "is the input" in why and str(other) in why
+
+
+def test_a_hard_link_is_one_file_and_a_device_node_never_clashes(tmp_path):
+    a = tmp_path / "a.csv"
+    a.write_text("1\n")
+    os.link(a, tmp_path / "b.csv")
+    assert "same file" in clash_problem([("--csv", str(a)), ("--mcap", str(tmp_path / "b.csv"))])
+    assert clash_problem([("--out", os.devnull), ("--mcap", os.devnull)]) is None
+    assert clash_problem([("--out", "-"), ("--capture", "-"), ("--mcap", "")]) is None
+    assert clash_problem([("--out", str(tmp_path / "new1")), ("--capture", str(tmp_path / "new2"))]) is None
+    # two spellings of a file that does not exist yet are one file too
+    assert clash_problem([("--out", str(tmp_path / "n.x")), ("--capture", str(tmp_path / "." / "n.x"))])
+
+
+# -- the commands ----------------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("argv", [
+    ["replay", "{cap}", "--out", "{cap}"],
+    ["capture", "export", "{cap}", "--csv", "{cap}"],
+    ["capture", "export", "{cap}", "--mcap", "{cap}"],
+])
+def test_writing_over_the_input_is_refused_and_the_capture_kept(capture, argv, capsys):
+    before = capture.read_bytes()
+    with pytest.raises(SystemExit) as exc:
+        main([a.format(cap=capture) for a in argv])
+    assert exc.value.code == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "is the input" in err[0]
+    assert capture.read_bytes() == before
+
+
+@pytest.mark.parametrize("argv", [
+    ["run", "--duration", "1", "--out", "{d}/x", "--capture", "{d}/x"],
+    ["simulate", "--runs", "1", "--capture", "{d}/x", "--mcap", "{d}/x"],
+    ["capture", "export", "{cap}", "--csv", "{d}/x", "--mcap", "{d}/x"],
+])
+def test_two_outputs_in_one_file_are_refused_before_anything_runs(capture, tmp_path, argv, capsys):
+    with pytest.raises(SystemExit) as exc:
+        main([a.format(cap=capture, d=tmp_path) for a in argv])
+    assert exc.value.code == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "same file" in err[0]
+    assert not (tmp_path / "x").exists()
+
+
+def test_config_keys_naming_one_file_fail_config_check(tmp_path, capsys):
+    cfg = tmp_path / "c.toml"
+    cfg.write_text(f'[sinks]\njsonl = "{tmp_path}/o"\ncsv = "{tmp_path}/o"\n')
+    code, err = _run(["config", "check", str(cfg)], capsys)
+    assert code == 2 and len(err) == 1 and "sinks.csv and sinks.jsonl are the same file" in err[0]
+
+
+def test_a_device_node_is_written_in_place_not_replaced(tmp_path):
+    # a FIFO is a node anyone may make; /dev/null and /dev/full behave the same way (not replaced)
+    fifo = tmp_path / "pipe"
+    os.mkfifo(fifo)
+    got: list[bytes] = []
+    reader = threading.Thread(target=lambda: got.append(open(fifo, "rb").read()), daemon=True)
+    reader.start()
+    with atomic_write(fifo) as fh:
+        fh.write("estimate\n")
+    reader.join(timeout=10)
+    assert got == [b"estimate\n"]
+    assert stat.S_ISFIFO(os.stat(fifo).st_mode)  # still the FIFO
+    assert [p.name for p in tmp_path.iterdir()] == ["pipe"]  # no temporary file, no lock file left
+
+
+def test_a_device_that_refuses_the_write_is_an_error_and_stays_a_device():
+    if not os.path.exists("/dev/full"):
+        pytest.skip("no /dev/full here")
+    target = AtomicFile("/dev/full")
+    fh = target.open()
+    with pytest.raises(OSError):
+        fh.write("x" * 100_000)
+        fh.flush()
+    target.discard()
+    assert stat.S_ISCHR(os.stat("/dev/full").st_mode)
+
+
+def test_an_atomic_file_waits_for_no_daemon_it_refuses(tmp_path):
+    out = tmp_path / "run.jsonl"
+    out.write_text('{"from": "the daemon"}\n')
+    with OutputLock(out):  # what a running `run --out run.jsonl` holds
+        with pytest.raises(OutputInUse):
+            with atomic_write(out) as fh:
+                fh.write("a replay's estimates\n")
+    assert out.read_text() == '{"from": "the daemon"}\n'
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["run.jsonl"]  # the temp file went too
+    with atomic_write(out) as fh:  # released: the next writer is not locked out by the failed one
+        fh.write("after\n")
+    assert out.read_text() == "after\n"
+
+
+# -- configs that check passed and run refused --------------------------------------------------------------
+
+@pytest.mark.parametrize("text, key", [
+    ("[gyro]\nadc_full_scale_v = 5.5\n", "gyro.adc_full_scale_v"),
+    ('[capture]\nfile = "r.pcapng"\nmax_bytes = 10\n', "capture.max_bytes"),
+    ('[sinks]\njsonl = "no-such-folder/x.jsonl"\n', "sinks.jsonl"),
+    ('[sinks]\nmcap = "no-such-folder/x.mcap"\n', "sinks.mcap"),
+    ('[filter]\nmode = "ogcd"\nnoise = { compass_residual_std_deg = 0 }\n', "filter.noise.compass_residual_std_deg"),
+])
+def test_config_check_refuses_what_run_would(tmp_path, text, key, capsys, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    cfg = tmp_path / "c.toml"
+    cfg.write_text(text)
+    code, err = _run(["config", "check", str(cfg)], capsys)
+    assert code == 2 and len(err) == 1 and key in err[0], err
+
+
+def test_config_check_reads_the_calibration_file(tmp_path, capsys):
+    (tmp_path / "cal.json").write_text("{")
+    cfg = tmp_path / "c.toml"
+    cfg.write_text(f'[calibration]\nfile = "{tmp_path}/cal.json"\n')
+    code, err = _run(["config", "check", str(cfg)], capsys)
+    assert code == 2 and len(err) == 1 and "not valid JSON" in err[0]
+
+
+def test_every_pga_full_scale_of_the_datasheet_is_accepted(tmp_path, capsys):
+    for volts in (6.144, 4.096, 2.048, 1.024, 0.512, 0.256):  # ADS1115 datasheet, Table 3 (adc-and-gyro.md)
+        cfg = tmp_path / "c.toml"
+        cfg.write_text(f"[gyro]\nadc_full_scale_v = {volts}\n")
+        code, err = _run(["config", "check", str(cfg)], capsys)
+        assert code == 0, err
+
+
+# -- captures that hold nothing, or are not there ------------------------------------------------------------
+
+@pytest.mark.parametrize("content", [b"", b"\x0a\x0d\x0d\x0a"])
+@pytest.mark.parametrize("argv", [["capture", "inspect", "{f}"], ["capture", "export", "{f}", "--csv", "{d}/o.csv"]])
+def test_an_empty_or_truncated_capture_is_bad_input_and_leaves_no_output(tmp_path, content, argv, capsys):
+    f = tmp_path / "e.pcapng"
+    f.write_bytes(content)
+    code, err = _run([a.format(f=f, d=tmp_path) for a in argv], capsys)
+    assert code == 2 and len(err) == 1 and err[0].startswith("firmware-bridge: bad input file:"), err
+    assert not (tmp_path / "o.csv").exists()
+
+
+@pytest.mark.parametrize("argv", [["capture", "inspect", "{p}"], ["capture", "export", "{p}", "--csv", "{d}/o.csv"]])
+@pytest.mark.parametrize("what", ["missing", "folder"])
+def test_a_missing_capture_or_a_folder_is_a_usage_error(tmp_path, argv, what, capsys):
+    p = tmp_path / "nosuch.pcapng"
+    if what == "folder":
+        p.mkdir()
+    with pytest.raises(SystemExit) as exc:
+        main([a.format(p=p, d=tmp_path) for a in argv])
+    assert exc.value.code == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and ("no such capture" in err[0] or "is a folder" in err[0])
+
+
+# -- emulate: the world starts when the server does -------------------------------------------------------------
+
+def test_emulate_starts_its_world_on_the_sessions_clock(monkeypatch):
+    import emulators.world as world_module
+    from emulators.backend import emulate
+
+    made: list = []
+    real_world = world_module.World
+
+    class Recording(real_world):
+        def __init__(self, *args, **kwargs):
+            super().__init__(*args, **kwargs)
+            made.append(self)
+
+    monkeypatch.setattr(world_module, "World", Recording)
+    stop = threading.Event()
+    ready = threading.Event()
+    where: list = []
+
+    def on_ready(address):
+        where.append(address)
+        ready.set()
+        stop.set()  # serve no client: the world's start is what is checked
+
+    thread = threading.Thread(target=emulate, args=("pioneer",),
+                              kwargs=dict(tcp=("127.0.0.1", 0), pty=None, stop_event=stop, on_ready=on_ready))
+    thread.start()
+    assert ready.wait(30)
+    thread.join(30)
+    assert not thread.is_alive()
+    assert where and where[0][0] == "127.0.0.1"
+    (world,) = made
+    import time
+
+    # on the monotonic clock, not at its zero: the machine's uptime is not integrated at the first packet
+    assert abs(world.t_s - time.monotonic()) < 60.0
+    assert world.clock is not None
