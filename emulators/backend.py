@@ -42,10 +42,14 @@ def rig_for(clock: Any, rig: EmulatedRig | None = None) -> EmulatedRig:
     return existing
 
 
+_EMULATED = {"pioneer": "a byte stream", "i2c": "an I2C bus", "can": "a CAN bus"}
+
+
 def _check(parsed: TransportUrl, expected: str) -> None:
     if parsed.target != expected:
-        raise UnknownBackend(f"unknown emulated device {parsed.target!r} for this bus; "
-                             "valid: emu:pioneer (byte stream), emu:i2c (I2C), emu:can (CAN)", port=parsed.raw)
+        what = (f"is {_EMULATED[parsed.target]}, not {_EMULATED[expected]}"
+                if parsed.target in _EMULATED else f"unknown emulated device {parsed.target!r}")
+        raise UnknownBackend(f"{what} (use emu:{expected} here)", port=parsed.raw)
 
 
 def check_url(parsed: TransportUrl, kind: str) -> None:

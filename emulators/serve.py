@@ -34,7 +34,7 @@ from typing import Protocol
 
 from emulators.body import DiffDriveBody
 from emulators.pioneer import PioneerEmulator
-from firmware_bridge.errors import TransportError
+from firmware_bridge.errors import TransportError, UsageError
 from firmware_bridge.runtime.clock import Clock, RealClock
 from firmware_bridge.transport.base import ByteStream
 from firmware_bridge.transport.fd_stream import FdStream
@@ -144,17 +144,18 @@ def serve_tcp(host: str, port: int, make_emulator: MakeEmulator, stop_event: thr
             clock.close()
 
 
-def _listen_error(host: str, port: int, exc: BaseException) -> TransportError:
-    """A TransportError naming the address and why it cannot be listened on (a busy port, ...)."""
+def _listen_error(host: str, port: int, exc: BaseException) -> TransportError | UsageError:
+    """A TransportError naming the address and why it cannot be listened on (a busy port, ...); a
+    UsageError (exit 2) when the address itself is the mistake (none such here, an unknown host)."""
     code = getattr(exc, "errno", None)
+    if code == errno.EADDRNOTAVAIL or isinstance(exc, socket.gaierror):
+        what = "no such address on this machine" if code == errno.EADDRNOTAVAIL else \
+            f"unknown host ({getattr(exc, 'strerror', None) or exc})"
+        return UsageError(f"tcp://{host}:{port}: cannot listen: {what}")
     if code == errno.EADDRINUSE:
         reason = "the port is in use (another emulator, or MobileSim, which also uses 8101?); pick another port"
     elif code in (errno.EACCES, errno.EPERM):
         reason = "permission denied (ports below 1024 need privileges)"
-    elif code == errno.EADDRNOTAVAIL:
-        reason = "no such address on this machine"
-    elif isinstance(exc, socket.gaierror):
-        reason = f"unknown host ({exc.strerror or exc})"
     else:
         reason = getattr(exc, "strerror", None) or str(exc)
     return TransportError(f"cannot listen: {reason}", port=f"tcp://{host}:{port}", errno=code)

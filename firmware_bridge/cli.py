@@ -81,8 +81,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="the route the mission drives (default: rectangle, the paper's 2.5 m x 2.0 m)")
     s.add_argument("--laps", type=A.integer(1, 10000), metavar="N",
                    help="laps of the route, >= 1 (default 1; not for random and idle)")
-    s.add_argument("--runs", type=A.integer(1, 100000), default=1, metavar="N",
-                   help="Monte Carlo runs, >= 1 (seeds SEED .. SEED+N-1)")
+    s.add_argument("--runs", type=A.integer(1, 100000), default=None, metavar="N",
+                   help="Monte Carlo runs, >= 1 (seeds SEED .. SEED+N-1; default 1; not with --errors table1-corners)")
     s.add_argument("--seed", type=A.integer(0), default=1, metavar="S",
                    help="seed of the first run: its systematic errors, noise (and random route)")
     s.add_argument("--modes", type=A.modes, default=list(A.SIMULATE_MODES), metavar="M,M",
@@ -256,6 +256,10 @@ def _check_combinations(args: argparse.Namespace) -> None:
 
         if args.laps is not None and "laps" not in route_parameters(args.route):
             error(f"argument --laps: route {args.route} has no laps")
+        if args.runs is not None and args.errors == "table1-corners":
+            error("argument --runs: --errors table1-corners runs each of Table 1's 32 corners once; leave --runs out")
+        if args.runs is None:
+            args.runs = 1
         if args.no_slip and args.floor != "default":
             error(f"argument --floor: --no-slip takes slip and bumps away, --floor {args.floor} adds them")
         if args.plot:
@@ -278,6 +282,8 @@ def _check_combinations(args: argparse.Namespace) -> None:
     if args.command == "replay":
         _check_replay(args, error)
     if args.command == "capture" and getattr(args, "file", None) is not None:
+        if args.capture_command == "export" and not args.csv and not args.mcap:
+            error("give --csv OUT and/or --mcap OUT.mcap")
         if os.path.isdir(args.file):
             error(f"argument FILE: {args.file} is a folder; give one capture (.pcapng)")
         if not os.path.isfile(args.file):
@@ -292,7 +298,7 @@ def _check_combinations(args: argparse.Namespace) -> None:
         from firmware_bridge.tuning.variants import check_varies
 
         try:
-            args.captures = fleet_captures(args.captures)
+            args.captures = fleet_captures(args.captures, logs_allowed=False)
             check_varies(args.vary, args.sample)
         except argparse.ArgumentTypeError as exc:
             error(str(exc))
@@ -348,6 +354,17 @@ def _check_replay(args: argparse.Namespace, error: Any) -> None:
         error(str(exc))
 
 
+def _subparser(parser: argparse.ArgumentParser, args: argparse.Namespace) -> argparse.ArgumentParser:
+    """The innermost parser of the (sub)command ``args`` came from (``capture export``'s, ...)."""
+    current = parser
+    while True:
+        actions = [a for a in current._actions if isinstance(a, argparse._SubParsersAction)]
+        name = getattr(args, actions[0].dest, None) if actions else None
+        if name is None or name not in actions[0].choices:
+            return current
+        current = actions[0].choices[name]
+
+
 def _setup_logging(args: argparse.Namespace) -> None:
     level = logging.WARNING if args.quiet else logging.INFO if args.verbose < 2 else logging.DEBUG
     logging.basicConfig(level=level, stream=sys.stderr, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
@@ -355,7 +372,10 @@ def _setup_logging(args: argparse.Namespace) -> None:
 
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
-    args = parser.parse_args(argv)
+    args, extra = parser.parse_known_args(argv)
+    if extra:  # said by the subcommand's parser, so that its help is the one pointed at
+        sub = _subparser(parser, args)
+        sub.error(f"unrecognized arguments: {' '.join(extra)}")
     _check_combinations(args)
     _setup_logging(args)
     try:
@@ -449,9 +469,6 @@ def _dispatch(args: argparse.Namespace) -> int:
         from firmware_bridge.capture.export import export_csv, export_mcap
         from firmware_bridge.runtime.outputs import AtomicFile
 
-        if not args.csv and not args.mcap:
-            print("firmware-bridge: capture export: give --csv OUT and/or --mcap OUT.mcap", file=sys.stderr)
-            return 2
         cfg = _load_config(args.config)
         if args.mcap:
             _check_ros(args, cfg)

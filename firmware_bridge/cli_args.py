@@ -82,10 +82,13 @@ def integer(lo: int | None = None, hi: int | None = None) -> Callable[[str], int
 
 def modes(text: str) -> list[str]:
     """A comma-separated subset of :data:`MODES`."""
-    chosen = [m.strip() for m in text.split(",") if m.strip()]
+    chosen = [m.strip() for m in text.split(",")]
     bad = [m for m in chosen if m not in MODES]
     if bad or not chosen:
         raise argparse.ArgumentTypeError(f"modes must be a comma-separated subset of {','.join(MODES)}; got {text!r}")
+    twice = sorted({m for m in chosen if chosen.count(m) > 1})
+    if twice:  # each mode is one filter on the stream: a second copy would be the same figures again
+        raise argparse.ArgumentTypeError(f"mode {', '.join(twice)} named twice in {text!r}")
     return chosen
 
 

@@ -299,6 +299,11 @@ def _type_ok(value: Any, hint: Any) -> bool:
     return isinstance(value, hint)
 
 
+def _a(noun: str) -> str:
+    """``noun`` with its indefinite article: "an integer", "a number", "an I2C bus"."""
+    return f"{'an' if noun[:1].lower() in 'aeio' or noun.startswith(('I2C', 'HOST')) else 'a'} {noun}"
+
+
 def _type_name(hint: Any) -> str:
     origin = typing.get_origin(hint)
     if origin in (types.UnionType, typing.Union):
@@ -325,10 +330,10 @@ def _build_section(cls: type, data: Any, section: str, source: str) -> Any:
             item_hint = typing.get_args(hint)[1]
             for name, item in value.items():
                 if not _type_ok(item, item_hint):
-                    raise ConfigError(f"must be a {_type_name(item_hint)}, got {item!r}", key=f"{full}.{name}",
+                    raise ConfigError(f"must be {_a(_type_name(item_hint))}, got {item!r}", key=f"{full}.{name}",
                                       source=source)
         if not _type_ok(value, hint):
-            raise ConfigError(f"must be a {_type_name(hint)}, got {value!r}", key=full, source=source)
+            raise ConfigError(f"must be {_a(_type_name(hint))}, got {value!r}", key=full, source=source)
         if hint is float or (typing.get_origin(hint) in (types.UnionType, typing.Union) and isinstance(value, int)
                              and float in typing.get_args(hint) and not isinstance(value, bool)):
             value = float(value)
@@ -499,9 +504,12 @@ def check_transports(cfg: BridgeConfig) -> None:
         from firmware_bridge.transport.tcp import split_host_port
 
         try:
-            split_host_port(cfg.sinks.udp, default_port=9870)
+            _host, port = split_host_port(cfg.sinks.udp, default_port=9870)
         except ValueError as exc:
             raise ConfigError(f"{exc}; expected HOST:PORT", key="sinks.udp", source=cfg.source) from None
+        if port == 0:
+            raise ConfigError("port 0 is no destination; give the listener's port (HOST:PORT)", key="sinks.udp",
+                              source=cfg.source)
 
 
 def example_config_text() -> str:

@@ -42,10 +42,11 @@ def _one_line(proc: subprocess.CompletedProcess) -> str:
 @pytest.mark.parametrize("args", [
     ["run", "--mcap", "out.mcap", "--duration", "5"],
     ["simulate", "--mcap", "out.mcap"],
-    ["replay", "missing.pcapng", "--mcap", "out.mcap"],
-    ["capture", "export", "missing.pcapng", "--mcap", "out.mcap"],
+    ["replay", "unread.pcapng", "--mcap", "out.mcap"],
+    ["capture", "export", "unread.pcapng", "--mcap", "out.mcap"],
 ])
 def test_mcap_without_the_extra_is_one_line_naming_it_and_exit_2(tmp_path, args):
+    (tmp_path / "unread.pcapng").write_bytes(b"")  # there (a missing capture is its own mistake), never read
     proc = _child(args, tmp_path, hide=("mcap", "mcap_ros2", "foxglove"))
     assert proc.returncode == 2
     line = _one_line(proc)

@@ -23,13 +23,15 @@ __all__ = ["replay_command", "summary_of"]
 
 
 def _is_csv(path: str) -> bool:
-    if path.lower().endswith(".csv"):
-        return True
+    """A sensor log by its suffix (``.csv``; ``.pcapng`` is a capture whatever it holds), else by its first
+    byte (a log starts with its ``#`` metadata or its ``t_s`` header)."""
     try:
         with open(path, "rb") as fh:
             head = fh.read(4)
     except OSError as exc:
         raise CaptureError(f"cannot open: {exc.strerror or exc}", path=path) from None
+    if path.lower().endswith((".csv", ".pcapng")):
+        return path.lower().endswith(".csv")
     return head[:1] in (b"#", b"t")
 
 

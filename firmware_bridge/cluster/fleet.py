@@ -231,10 +231,11 @@ def run_replay_task(task: ReplayTask) -> dict[str, Any]:
 
 
 # -- the command ---------------------------------------------------------------------------------------------
-def fleet_captures(paths: Sequence[str]) -> list[str]:
+def fleet_captures(paths: Sequence[str], *, logs_allowed: bool = True) -> list[str]:
     """The captures named: files as given, a folder's ``*.pcapng`` (rotated successors ``X.N.pcapng``
     of a present ``X.pcapng`` are part of it, not captures of their own). ArgumentTypeError if none
-    or if a path is missing or not a capture."""
+    or if a path is missing or not a capture. ``logs_allowed``: the command takes one sensor log
+    instead (replay), which the message for a log among several says; tune takes none."""
     out: list[str] = []
     for text in paths:
         p = Path(text)
@@ -246,7 +247,9 @@ def fleet_captures(paths: Sequence[str]) -> list[str]:
         elif not p.is_file():
             raise argparse.ArgumentTypeError(f"{text}: no such capture")
         elif p.suffix.lower() == ".csv":
-            raise argparse.ArgumentTypeError(f"{text}: a sensor log; replay several captures (.pcapng) or one log")
+            raise argparse.ArgumentTypeError(
+                f"{text}: a sensor log; replay several captures (.pcapng) or one log" if logs_allowed
+                else f"{text}: a sensor log; tune takes captures (.pcapng) only, whose raw bus traffic it replays")
         else:
             out.append(text)
     if len(set(map(os.path.realpath, out))) != len(out):

@@ -185,6 +185,10 @@ class FoxgloveSink(RosSink):
         import foxglove
 
         host, port = parse_host_port(address, FOXGLOVE_DEFAULT_PORT)
+        from firmware_bridge.transport.tcp import local_address_problem
+
+        if problem := local_address_problem(host):  # the SDK's error does not tell this mistake from a busy port
+            raise UsageError(f"cannot serve the Foxglove WebSocket on {host}:{port}: {problem}")
         self._context = foxglove.Context()
         try:
             self.server = foxglove.start_server(name="firmware-bridge", host=host, port=port, context=self._context)

@@ -101,7 +101,10 @@ def build_sinks(cfg: BridgeConfig, *, out: str | None, threaded: bool, clock: An
     if s.csv:
         sinks.append(CsvSink(s.csv))
     if s.udp:
-        sinks.append(UdpSink(s.udp))
+        try:
+            sinks.append(UdpSink(s.udp))
+        except ValueError as exc:
+            raise ConfigError(str(exc), key="sinks.udp", source=cfg.source) from None
     if s.can:
         opts = {"clock": clock, "rig": rig} if parse_url(s.can).scheme == "emu" else {}
         sinks.append(CanPoseSink(open_can(s.can, **opts)))

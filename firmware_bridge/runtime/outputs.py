@@ -38,7 +38,7 @@ from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import IO, Any
 
-from firmware_bridge.errors import OutputInUse
+from firmware_bridge.errors import OutputFailed, OutputInUse
 
 __all__ = ["output_problem", "dir_output_problem", "clash_problem", "AtomicFile", "atomic_write", "OutputLock",
            "lock_outputs"]
@@ -234,7 +234,11 @@ class OutputLock:
         if self._fd is not None:
             return self
         while True:
-            fd = os.open(self.lock_path, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o644)
+            try:
+                fd = os.open(self.lock_path, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o644)
+            except OSError as exc:  # the output's folder refuses new files (/proc, a read-only mount)
+                raise OutputFailed(f"{self.path}: cannot be written here: its lock file {self.lock_path} "
+                                   f"cannot be created ({exc.strerror or exc})") from None
             try:
                 fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
             except OSError as exc:

@@ -200,7 +200,14 @@ class UdpSink(Sink):
 
     def __init__(self, address: str = "127.0.0.1:9870") -> None:
         super().__init__()
-        self.address = parse_host_port(address, 9870)
+        host, port = parse_host_port(address, 9870)
+        if port == 0:
+            raise ValueError(f"{address!r}: port 0 is no destination; give the listener's port")
+        try:  # once, here: a name that does not resolve is the config's mistake, not every datagram's
+            info = socket.getaddrinfo(host, port, socket.AF_INET, socket.SOCK_DGRAM)
+        except (socket.gaierror, UnicodeError) as exc:
+            raise ValueError(f"{address!r}: cannot resolve {host!r} ({exc})") from None
+        self.address = info[0][4][:2]
         self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
 
     def write(self, record: Mapping[str, Any]) -> None:

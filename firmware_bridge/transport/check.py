@@ -50,7 +50,8 @@ def check_url(url: str, kind: Kind) -> TransportUrl:
         can_settings(parsed)
         return parsed
     if parsed.scheme in ("i2c", "can") or parsed.scheme in BYTE_STREAM_BACKENDS:
-        raise UnknownBackend(f"{url!r} is a {_scheme_kind(parsed.scheme)}, not a {_WHAT[kind]}", port=url)
+        raise UnknownBackend(f"{url!r} is {_article(_scheme_kind(parsed.scheme))}, not {_article(_WHAT[kind])}",
+                             port=url)
     plugin = load_plugin(parsed.scheme)  # UnknownBackend listing the schemes when there is no such plugin
     if not hasattr(plugin, _OPENER[kind]):
         raise UnknownBackend(f"backend {parsed.scheme!r} provides no {_WHAT[kind]}", port=url)
@@ -58,6 +59,10 @@ def check_url(url: str, kind: Kind) -> TransportUrl:
     if check is not None:
         check(parsed, kind)
     return parsed
+
+
+def _article(noun: str) -> str:
+    return f"{'an' if noun[:1] in 'aeiouAEIO' or noun.startswith('I2C') else 'a'} {noun}"
 
 
 def _scheme_kind(scheme: str) -> str:

@@ -7,6 +7,7 @@ hangs up makes reads, writes and ``in_waiting`` raise TransportClosed.
 
 from __future__ import annotations
 
+import errno
 import fcntl
 import select
 import socket
@@ -44,6 +45,28 @@ def split_host_port(target: str, *, default_port: int | None = None) -> tuple[st
     if not 0 <= port <= 65535:
         raise ValueError(f"port {port} out of range in {target!r}")
     return host, port
+
+
+def local_address_problem(host: str) -> str | None:
+    """Why this machine cannot listen on ``host`` at all (a name that does not resolve, an address it does
+    not have: the user's mistake, exit 2), or None. Binds an ephemeral port, so a busy port is not asked."""
+    try:
+        infos = socket.getaddrinfo(host, 0, type=socket.SOCK_STREAM)
+    except socket.gaierror as exc:
+        return f"unknown host {host!r} ({exc.strerror or exc})"
+    except UnicodeError:
+        return f"unknown host {host!r}"
+    for family, kind, proto, _name, address in infos:
+        probe = socket.socket(family, kind, proto)
+        try:
+            probe.bind(address)
+            return None
+        except OSError as exc:
+            if exc.errno != errno.EADDRNOTAVAIL:
+                return None  # not this question's business (permissions, ...): the real bind says
+        finally:
+            probe.close()
+    return f"this machine has no address {host!r}"
 
 
 class TcpStream(ByteStream):

@@ -4,7 +4,10 @@ an output that is the command's own input, two outputs that are one file, a devi
 output (written in place, never replaced by a file), a replay writing a file a running daemon holds,
 configs that `config check` passed and `run` then refused with a traceback, empty or missing captures
 given to `capture inspect` / `export`, and `emulate`'s world starting at the clock's zero (the first
-TCP client's first packet integrated the machine's uptime)."""
+TCP client's first packet integrated the machine's uptime); then the smaller ones: a mode named twice,
+`--runs` beside `--errors table1-corners`, a UDP sink to port 0, an address this machine does not have,
+an unknown option pointed at its subcommand's help, a text file named `.pcapng`, the emulated device
+of the wrong bus kind."""
 
 from __future__ import annotations
 
@@ -229,3 +232,58 @@ def test_emulate_starts_its_world_on_the_sessions_clock(monkeypatch):
     # on the monotonic clock, not at its zero: the machine's uptime is not integrated at the first packet
     assert abs(world.t_s - time.monotonic()) < 60.0
     assert world.clock is not None
+
+
+# -- the smaller ones ---------------------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("argv, words", [
+    (["simulate", "--modes", "og,og"], "mode og named twice"),
+    (["simulate", "--modes", "og,,ogc"], "comma-separated subset"),
+    (["simulate", "--errors", "table1-corners", "--runs", "5"], "leave --runs out"),
+    (["run", "--bogus"], "(see firmware-bridge run --help)"),
+    (["capture", "export", "x.pcapng", "--bogus"], "(see firmware-bridge capture export --help)"),
+    (["config", "example", "extra"], "(see firmware-bridge config example --help)"),
+])
+def test_usage_mistakes_get_one_line_naming_them(argv, words, capsys):
+    with pytest.raises(SystemExit) as exc:
+        main(argv)
+    assert exc.value.code == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and words in err[0], err
+
+
+@pytest.mark.parametrize("text, words", [
+    ('[sinks]\nudp = "127.0.0.1:0"\n', "port 0 is no destination"),
+    ('[accel]\nenabled = true\ntransport = "emu:can"\n', "is a CAN bus, not an I2C bus (use emu:i2c here)"),
+    ('[robot]\ntransport = "i2c:1"\n', "is an I2C bus, not a byte stream"),
+    ('[scheduler]\nrate_hz = "fast"\n', "must be a number"),
+    ('[capture]\nmax_bytes = "big"\n', "must be an integer"),
+])
+def test_config_mistakes_read_as_english(tmp_path, text, words, capsys):
+    cfg = tmp_path / "c.toml"
+    cfg.write_text(text)
+    code, err = _run(["config", "check", str(cfg)], capsys)
+    assert code == 2 and len(err) == 1 and words in err[0], err
+
+
+def test_listening_on_an_address_this_machine_lacks_is_the_users_mistake(capsys):
+    # 192.0.2.1 is TEST-NET-1 (RFC 5737): documentation only, never a machine's own address
+    code, err = _run(["emulate", "pioneer", "--tcp", "192.0.2.1:0"], capsys)
+    assert code == 2 and len(err) == 1 and "no such address on this machine" in err[0], err
+
+
+def test_a_text_file_named_pcapng_is_not_taken_for_a_sensor_log(tmp_path, capsys):
+    f = tmp_path / "t.pcapng"
+    f.write_text("t_s,left_m,right_m\n0.0,0,0\n")  # even one that starts like a sensor log's header
+    code, err = _run(["replay", str(f)], capsys)
+    assert code == 2 and len(err) == 1 and "not a pcapng file" in err[0], err
+
+
+def test_tune_says_it_takes_no_sensor_log(tmp_path, capsys):
+    f = tmp_path / "log.csv"
+    f.write_text("t_s\n")
+    with pytest.raises(SystemExit) as exc:
+        main(["tune", str(f), "--vary", "gyro_arw_rad_per_rtsec=1e-4:1e-3"])
+    assert exc.value.code == 2
+    err = capsys.readouterr().err
+    assert "tune takes captures (.pcapng) only" in err and "replay several" not in err
