@@ -326,6 +326,9 @@ def _build_section(cls: type, data: Any, section: str, source: str) -> Any:
         if key not in fields:
             raise ConfigError(f"unknown key; valid keys: {', '.join(fields)}", key=full, source=source)
         hint = hints[key]
+        if (where := _huge_integer(value)) is not None:  # TOML integers have no bound; float() and isfinite() do
+            raise ConfigError("an integer too large for any setting here (at most 2^63)",
+                              key=f"{full}{where}", source=source)
         if typing.get_origin(hint) is dict and isinstance(value, dict):  # a table of named values: name the one
             item_hint = typing.get_args(hint)[1]
             for name, item in value.items():
@@ -348,6 +351,19 @@ def _build_section(cls: type, data: Any, section: str, source: str) -> Any:
     return obj
 
 
+def _huge_integer(value: Any) -> str | None:
+    """Where in ``value`` (a TOML value: number, string, list, table) an integer past int64 is ("" for the
+    value itself, ".name" or "[i]" inside it), or None."""
+    if isinstance(value, int) and not isinstance(value, bool):
+        return "" if not -2**63 <= value < 2**63 else None
+    items = value.items() if isinstance(value, dict) else enumerate(value) if isinstance(value, list) else ()
+    for k, item in items:
+        inner = _huge_integer(item)
+        if inner is not None:
+            return (f".{k}" if isinstance(k, str) else f"[{k}]") + inner
+    return None
+
+
 def _known_model(name: str, key: str, source: str, *, auto: bool) -> None:
     from firmware_bridge.devices.robot_params import MODELS, find_model
 
@@ -359,7 +375,7 @@ def _known_model(name: str, key: str, source: str, *, auto: bool) -> None:
 
 def _host_port(text: str, key: str, source: str) -> None:
     host, sep, port = text.rpartition(":")
-    if not sep or not host or not port.isdigit() or not 0 <= int(port) <= 65535:
+    if not sep or not host or not (port.isascii() and port.isdigit()) or not 0 <= int(port) <= 65535:
         raise ConfigError(f"must be HOST:PORT with a port 0..65535, got {text!r}", key=key, source=source)
 
 

@@ -27,7 +27,8 @@ read as before.
 :func:`export_csv` decodes a capture with the real codecs and drivers (the
 replay engine without filters) and writes the readings from the start of the
 ticks on. :func:`read_sensor_csv` validates strictly: exact header, finite
-numbers, increasing time, bounded line length; every problem is a
+numbers inside what the sensors can read (``_LIMITS``, the header lines' ``_META_RANGES``),
+increasing time with at most an hour between rows, bounded line length; every problem is a
 :class:`~firmware_bridge.errors.CaptureError` naming the line.
 """
 
@@ -48,6 +49,15 @@ CSV_HEADER_V1 = "t_s,left_m,right_m,gyro_rad_s,compass_deg"
 _FIELDS = {CSV_HEADER: 7, CSV_HEADER_V1: 5}
 _MAX_LINE = 4096
 _MAX_META = 64
+#: what a robot's sensor can read, with a wide margin (a value past it is damage, not data): |bound| per column
+_LIMITS = {"t_s": 1e10, "left_m": 1e6, "right_m": 1e6, "gyro_rad_s": 100.0,  # CRS03: 150 deg/s = 2.6 rad/s
+           "accel_x_m_s2": 1000.0, "accel_y_m_s2": 1000.0}  # ADXL345: 16 g = 157 m/s^2
+#: the header lines' ranges (replay_csv.py reads them)
+_META_RANGES = {"tick_t0_s": (-1e10, 1e10), "rate_hz": (0.01, 100.0), "compass_offset_deg": (-360.0, 360.0),
+                "gyro_bias_sigma_rad_s": (0.0, 1.0), "wheelbase_m": (0.05, 2.0)}
+#: the longest pause between two rows: the replay ticks through it at the tick rate (a day of ticks at
+#: 10 Hz is 864,000); a longer one is two logs run together or a damaged time
+_MAX_GAP_S = 3600.0
 
 
 @dataclass(frozen=True, slots=True)
@@ -148,6 +158,13 @@ def _number(text: str, name: str, line_no: int, path: str) -> float | None:
         raise CaptureError(f"line {line_no}: {name} {text[:40]!r} is not a number", path=path) from None
     if not math.isfinite(v):
         raise CaptureError(f"line {line_no}: {name} {text!r} is not finite", path=path)
+    bound = _LIMITS.get(name)
+    if bound is not None and not abs(v) <= bound:
+        raise CaptureError(f"line {line_no}: {name} {text[:40]!r} is beyond what the sensor reads (|{name}| <= "
+                           f"{bound:g})", path=path)
+    lo_hi = _META_RANGES.get(name)
+    if lo_hi is not None and not lo_hi[0] <= v <= lo_hi[1]:
+        raise CaptureError(f"line {line_no}: {name}={text[:40]} outside {lo_hi[0]:g}..{lo_hi[1]:g}", path=path)
     return v
 
 
@@ -204,6 +221,9 @@ def read_sensor_csv(path: str | os.PathLike[str]) -> tuple[dict[str, float], lis
                 raise CaptureError(f"line {line_no}: t_s is empty", path=p)
             if not t > last_t:
                 raise CaptureError(f"line {line_no}: t_s {t!r} does not increase (previous {last_t!r})", path=p)
+            if last_t > -math.inf and t - last_t > _MAX_GAP_S:
+                raise CaptureError(f"line {line_no}: t_s {t!r} is {t - last_t:.0f} s after the row before; more "
+                                   f"than {_MAX_GAP_S:.0f} s between two rows is not one run", path=p)
             last_t = t
             left, right, gyro, comp = (_number(c, n, line_no, p) for c, n in
                                        zip(cells[1:], ("left_m", "right_m", "gyro_rad_s", "compass_deg")))
@@ -220,7 +240,4 @@ def read_sensor_csv(path: str | os.PathLike[str]) -> tuple[dict[str, float], lis
             rows.append(SensorRow(t, left, right, gyro, comp, ax, ay))
         if not header_seen:
             raise CaptureError(f"no header line {CSV_HEADER!r}", path=p)
-    wb = meta.get("wheelbase_m")
-    if wb is not None and not 0.05 <= wb <= 2.0:
-        raise CaptureError(f"wheelbase_m={wb} outside 0.05..2.0 m", path=p)
     return meta, rows

@@ -81,7 +81,7 @@ def replay_sensor_log(path: str | Path, cfg: BridgeConfig, *, modes: list[str] |
     bias_sigma = meta.get("gyro_bias_sigma_rad_s")
     if bias_sigma is not None and bias_sigma > 0:  # the gyro null was measured at standstill before the log
         for f in filters.values():
-            f.set_gyro_bias_prior(0.0, float(bias_sigma) ** 2)
+            f.set_gyro_bias_prior(0.0, max(float(bias_sigma) ** 2, 1e-18))  # (1e-9 rad/s: a sigma that small is 0)
     limits = BridgeLimits(gyro_stale_after_s=cfg.gyro.stale_after_s, compass_stale_after_s=cfg.compass.stale_after_s,
                           accel_stale_after_s=cfg.accel.stale_after_s)
 
@@ -125,7 +125,11 @@ def replay_sensor_log(path: str | Path, cfg: BridgeConfig, *, modes: list[str] |
             if ahead > 0:
                 time.sleep(ahead)
         _advance_to(clock, t0_ns + index * period_ns)  # the tick's instant, as the scheduler's clock has it
-        bridge.tick(Tick(index, t_tick, t_tick, period))
+        try:
+            bridge.tick(Tick(index, t_tick, t_tick, period))
+        except (ValueError, ArithmeticError) as exc:  # readings inside the columns' limits the filter still refused
+            raise CaptureError(f"the filter refused the log's readings at t = {t_tick:.3f} s (after data row "
+                               f"{i}): {exc}", path=str(path)) from None
         index += 1
         res.ticks += 1
         if res.first_tick_s is None:

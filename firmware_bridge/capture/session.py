@@ -84,10 +84,22 @@ def device_config(cfg: Any, recorded: Any) -> Any:
 
 
 def first_session(path: str | Path) -> dict[str, Any] | None:
-    """The session event, which the writer puts right after the interface blocks."""
+    """The session event, which the writer puts right after the interface blocks; CaptureError when it is
+    there but its fields are not what the writer writes (``clock_ns`` an integer of int64 range,
+    ``simulated`` a boolean, ``config`` a table): a hostile or damaged event is bad input, not a crash."""
     for i, rec in enumerate(read_capture(path)):
         if isinstance(rec.payload, dict) and rec.payload.get("kind") == "session":
-            return {**rec.payload, "_t_ns": rec.t_ns}
+            session = rec.payload
+            clock_ns = session.get("clock_ns")
+            if isinstance(clock_ns, bool) or not isinstance(clock_ns, int) or not -2**63 <= clock_ns < 2**63:
+                raise CaptureError(f"session event: clock_ns is not a clock reading in ns: {clock_ns!r:.40}",
+                                   path=str(path), offset=rec.offset)
+            if not isinstance(session.get("simulated", False), bool):
+                raise CaptureError(f"session event: simulated is not true/false: {session.get('simulated')!r:.40}",
+                                   path=str(path), offset=rec.offset)
+            if not isinstance(session.get("config") or {}, dict):
+                raise CaptureError("session event: config is not a table", path=str(path), offset=rec.offset)
+            return {**session, "_t_ns": rec.t_ns}
         if i > 16:
             break
     return None
@@ -108,8 +120,8 @@ def recorded_modes(path: str | Path) -> list[str] | None:
             kind = payload.get("kind")
             if kind == "modes":
                 modes = payload.get("modes")
-                if (isinstance(modes, list) and modes and len(set(modes)) == len(modes)
-                        and all(isinstance(m, str) and m in FUSION_MODES for m in modes)):
+                if (isinstance(modes, list) and modes and all(isinstance(m, str) and m in FUSION_MODES for m in modes)
+                        and len(set(modes)) == len(modes)):  # (the names checked first: a list is unhashable)
                     return list(modes)
                 return None
             if kind == "tick":

@@ -139,19 +139,13 @@ class Calibration:
         for name, key in _KEYS.items():
             if key not in data:
                 raise ConfigError("missing", key=key, source=source)
-            value = data[key]
-            if isinstance(value, bool) or not isinstance(value, int | float):
-                raise ConfigError(f"must be a number, got {value!r}", key=key, source=source)
-            kwargs[name] = float(value)
+            kwargs[name] = _number(data[key], key, source)
         dev: dict[str, tuple[float, ...]] = {}
         if present:
             for slot, index in (("deviation", 0), ("deviation_var", 1)):
                 values = []
                 for pair in DEVIATION_KEYS:
-                    value = data[pair[index]]
-                    if isinstance(value, bool) or not isinstance(value, int | float):
-                        raise ConfigError(f"must be a number, got {value!r}", key=pair[index], source=source)
-                    values.append(float(value))
+                    values.append(_number(data[pair[index]], pair[index], source))
                 dev[slot] = tuple(values)
         try:
             return cls(**kwargs, **dev)  # type: ignore[arg-type]
@@ -166,9 +160,23 @@ class Calibration:
             text = Path(path).read_text(encoding="utf-8")
         except UnicodeDecodeError as exc:
             raise ConfigError(f"not UTF-8 text ({exc})", source=source) from exc
+        except OSError as exc:  # missing, a folder, unreadable: the config names a file that is not one
+            raise ConfigError(f"cannot read the calibration file: {exc.strerror or exc}", source=source) from None
         try:
             data = json.loads(text)
         except json.JSONDecodeError as exc:
             raise ConfigError(f"not valid JSON: {exc.msg} at line {exc.lineno} column {exc.colno}",
                               source=source) from exc
+        except (ValueError, RecursionError) as exc:  # an integer of thousands of digits, nesting past the stack
+            raise ConfigError(f"not a calibration file: {str(exc)[:80]}", source=source) from None
         return cls.from_dict(data, source=source)
+
+
+def _number(value: object, key: str, source: str) -> float:
+    """A calibration value as a float: a JSON number that fits one (ConfigError naming the key otherwise)."""
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise ConfigError(f"must be a number, got {value!r:.40}", key=key, source=source)
+    try:
+        return float(value)
+    except OverflowError:
+        raise ConfigError("is too large for a number", key=key, source=source) from None

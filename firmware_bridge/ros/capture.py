@@ -22,18 +22,13 @@ __all__ = ["capture_clock_mapping", "replay_into_sinks"]
 
 def capture_clock_mapping(path: str | os.PathLike[str]) -> tuple[int, dict[str, str]]:
     """(offset from the capture's clock to wall ns, metadata) from the capture's session event."""
-    from firmware_bridge.capture.reader import read_capture
+    from firmware_bridge.capture.session import first_session
 
-    for i, rec in enumerate(read_capture(path)):
-        payload = rec.payload
-        if isinstance(payload, dict) and payload.get("kind") == "session":
-            if payload.get("simulated"):
-                break
-            offset = int(rec.t_ns) - int(payload["clock_ns"])
-            return offset, {"source": "capture", "stamp": "the live run's monotonic clock + wall_minus_clock_ns "
-                            "(from the capture's session event)", "wall_minus_clock_ns": str(offset)}
-        if i > 16:  # the writer puts the session event right after the interface blocks
-            break
+    session = first_session(path)  # (its fields checked there: CaptureError for a damaged one)
+    if session is not None and not session.get("simulated"):
+        offset = int(session["_t_ns"]) - int(session["clock_ns"])
+        return offset, {"source": "capture", "stamp": "the live run's monotonic clock + wall_minus_clock_ns "
+                        "(from the capture's session event)", "wall_minus_clock_ns": str(offset)}
     return 0, {"source": "simulated", "stamp": "the run's clock seconds (simulated capture or no session event)",
                "wall_minus_clock_ns": "0"}
 

@@ -160,7 +160,7 @@ def smbus_settings(parsed_url: TransportUrl, **opts: Any) -> tuple[int | str, bo
                              port=parsed_url.raw)
     target = parsed_url.target.strip()
     bus: int | str
-    if target.isdigit():
+    if target.isascii() and target.isdigit():
         bus = int(target)
     elif target.startswith("/"):
         bus = target

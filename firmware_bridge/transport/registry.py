@@ -82,7 +82,10 @@ def parse_url(url: str) -> TransportUrl:
     scheme, _, rest = url.partition(":")
     scheme = scheme.lower()
     if rest.startswith("//"):
-        parts = urlsplit(url)
+        try:
+            parts = urlsplit(url)
+        except ValueError as exc:  # an unclosed "[" of an IPv6 host, ...
+            raise UnknownBackend(f"transport URL {url!r} is malformed: {exc}", port=url) from None
         target = (parts.netloc + parts.path) if parts.netloc else parts.path
         return TransportUrl(url, scheme, target, dict(parse_qsl(parts.query)))
     target, _, query = rest.partition("?")

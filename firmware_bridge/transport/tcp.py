@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import errno
 import fcntl
+import math
 import select
 import socket
 import termios
@@ -163,6 +164,10 @@ def tcp_settings(parsed: TransportUrl, **opts: Any) -> tuple[str, int, float | N
         nodelay = str(options.get("nodelay", True)).lower() not in ("0", "false", "no", "off")
     except ValueError as exc:
         raise UnknownBackend(f"{parsed.raw!r}: {exc}", port=parsed.raw) from exc
+    for name, value in (("timeout", timeout), ("connect_timeout_s", connect_timeout_s)):
+        if value is not None and not (math.isfinite(value) and value > 0):
+            raise UnknownBackend(f"{parsed.raw!r}: {name} must be a number of seconds > 0, got {value!r}",
+                                 port=parsed.raw)
     return host, port, timeout, connect_timeout_s, nodelay
 
 
