@@ -104,7 +104,11 @@ class CanAdcNode:
                                   is_extended_id=False)
             else:
                 msg = can.Message(arbitration_id=UNKNOWN_ID, data=frame.data, is_extended_id=False)
-        self.bus.send(msg)
+        try:
+            self.bus.send(msg)
+        except can.CanOperationError:  # the bus was shut down under the node (its owner closing): stop sending
+            self._timer.cancel()
+            return
         self.frames_sent += 1
 
     def close(self) -> None:

@@ -287,3 +287,22 @@ def test_tune_says_it_takes_no_sensor_log(tmp_path, capsys):
     assert exc.value.code == 2
     err = capsys.readouterr().err
     assert "tune takes captures (.pcapng) only" in err and "replay several" not in err
+
+
+def test_the_emulated_can_node_stops_when_its_bus_is_shut_under_it():
+    # a daemon whose real CAN bus failed to open tore the rig down while the node's timer still fired:
+    # a traceback in the log before the one-line error; the node now stops sending
+    import uuid
+
+    from emulators.can_adc_node import CanAdcNode
+    from firmware_bridge.runtime.clock import SimClock
+
+    clock = SimClock()
+    node = CanAdcNode(clock, lambda: 2.5, channel=f"t-{uuid.uuid4().hex[:8]}", rate_hz=100.0)
+    clock.advance(0.05)
+    sent = node.frames_sent
+    assert sent >= 4
+    node.bus.shutdown()
+    clock.advance(0.05)  # raised CanOperationError out of the clock's callback before
+    assert node.frames_sent == sent
+    node.close()

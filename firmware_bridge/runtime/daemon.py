@@ -276,7 +276,9 @@ def _run_locked(cfg: BridgeConfig, *, duration_s: float | None, out: str | None,
             e = cfg.emulation
             # in real time only what this config reads is emulated, at a 20 ms controller loop (CPU)
             rig = plugin.build_rig(clock, plugin.RigOptions(seed=e.seed, errors=e.errors,
-                                                            can_enabled=cfg.gyro.source == "can-adc",
+                                                            can_enabled=(cfg.gyro.source == "can-adc" and
+                                                                         parse_url(cfg.gyro.transport).scheme
+                                                                         == "emu"),  # not beside a real bus
                                                             gyropac_enabled=cfg.gyro.source == "gyropac",
                                                             control_period_s=0.02, encoder_packets=e.encoder_packets,
                                                             robot_model=e.robot_model, robot_name=e.robot_name,
