@@ -78,7 +78,14 @@ class NoiseConfig:
     # -- gyro: angle random walk (std of the integrated angle after 1 s of integration). The emulated
     #    CRS03's white rate noise has a one-sided density of 0.05 (deg/s)/sqrt(Hz) (emulators/crs03.py),
     #    whose integral grows by N^2/2 per second: 0.05/sqrt(2) = 0.0354 deg/sqrt(s) (tests/test_tune.py's
-    #    truth; measured through the bridge's chain at standstill, 0.1 s increments: 0.032-0.034). It was
+    #    truth; measured through the bridge's chain at standstill, 0.1 s increments: 0.032-0.034). One
+    #    tick's increment of a first-order low-passed white noise (tau = 1/(2 pi 10 Hz) = 15.9 ms) has the
+    #    variance q (dt - tau), 0.84 of q dt: 0.0354 sqrt(0.84) = 0.0325, and consecutive increments
+    #    correlate by +tau/2/(dt - tau) = +0.09, so n of them sum to n q dt: the walk over a route is
+    #    0.0354, as taken here (q (dt - tau) per tick, without the increments' correlation as a state,
+    #    would make every gyro mode's heading overconfident over a route). At standstill, where the gyro
+    #    is all of update A's noise, its NIS is 0.84 for that reason; moving, the wheels' part is about
+    #    eight times the gyro's (1e-6 m^2/m per wheel over 2 cm a tick). It was
     #    0.05 (the density taken for the walk): twice the variance, which made ogcd's heading and position
     #    conservative (docs/compass-deviation.md)
     gyro_arw_rad_per_rtsec: float = math.radians(0.05 / math.sqrt(2.0))

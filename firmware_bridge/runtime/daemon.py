@@ -286,6 +286,9 @@ def _run_locked(cfg: BridgeConfig, *, duration_s: float | None, out: str | None,
                                                             **accel_rig_options(cfg)))
         sinks = build_sinks(cfg, out=out, threaded=True, clock=clock, rig=rig, mcap=mcap, foxglove=foxglove)
         capture_file = capture_path or cfg.capture.file
+        if cfg.capture.can_log and not capture_file:  # the CAN log is written beside a capture, not alone
+            log.warning("[capture] can_log = %r is not written: it goes with a capture ([capture] file or "
+                        "--capture), and this run has none", cfg.capture.can_log)
         if capture_file:
             from firmware_bridge.capture.session import CaptureSession
 
