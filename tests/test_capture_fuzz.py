@@ -206,12 +206,30 @@ def test_packet_for_undescribed_interface_is_skipped_with_warning(tmp_path):
     assert any("interface 5" in w for w in reader.warnings)
 
 
-def test_captured_length_past_block_is_an_error(tmp_path):
+def test_captured_length_past_block_skips_that_packet_only(tmp_path):
+    # the block's frame is whole (its leading and trailing lengths agree): the damage is inside one
+    # packet, so that packet is skipped and counted and the records after it are kept
     block = bytearray(epb_block(0, T0, b"abcd"))
     struct.pack_into("<I", block, 20, 9999)  # captured length
     head = shb_block() + idb_block(250, "s")
     path = tmp_path / "cap.pcapng"
-    path.write_bytes(head + bytes(block))
-    with pytest.raises(CaptureError) as info:
-        list(read_capture(path))
-    assert info.value.offset == len(head)
+    path.write_bytes(head + epb_block(0, T0, b"before") + bytes(block) + epb_block(0, T0 + 1, b"after"))
+    reader = read_capture(path)
+    assert [r.raw for r in reader] == [b"before", b"after"]
+    at = len(head) + len(epb_block(0, T0, b"before"))
+    assert any(f"at offset {at}" in w and "captured length 9999 exceeds the block body" in w for w in reader.warnings)
+
+
+def test_a_minimal_epb_claiming_data_it_has_no_room_for_is_skipped(tmp_path):
+    # 32 bytes, the smallest EPB (pcapng spec 4.3): type 6, length 32, interface 0, timestamp 0, captured
+    # length 4, original 4, no data, trailer 32: the 4 bytes it claims are not in it
+    from firmware_bridge.capture.pcapng import PcapngReader
+
+    short = struct.pack("<II", 6, 32) + struct.pack("<IIIII", 0, 0, 0, 4, 4) + struct.pack("<I", 32)
+    head = shb_block() + idb_block(250, "s")
+    path = tmp_path / "cap.pcapng"
+    path.write_bytes(head + short + epb_block(0, T0 + 1, b"after"))
+    reader = PcapngReader(path)
+    assert [p.data for p in reader] == [b"after"]
+    assert reader.skipped_blocks == 1
+    assert any("captured length 4 exceeds the block body" in w for w in reader.warnings)

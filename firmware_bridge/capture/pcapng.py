@@ -30,7 +30,10 @@ Enhanced Packet Block (type 6)::
 The reader never trusts a length before checking it against the bytes left in
 the file and a per-block cap (:data:`MAX_BLOCK_BYTES`); a block cut short at the
 end of the file (a crashed writer) ends the iteration with a warning, keeping
-everything before it. Structural damage elsewhere is a :class:`CaptureError`
+everything before it. A packet whose block frame is whole (its leading and trailing
+lengths agree) but whose inside is unusable (a captured length past the block, an
+interface never described) is skipped with a warning and counted (``skipped_blocks``):
+the blocks after it are read. Structural damage elsewhere is a :class:`CaptureError`
 naming the byte offset. Nothing is ever evaluated or unpickled.
 """
 
@@ -318,8 +321,11 @@ class PcapngReader:
                     # EPB body: iface, ts_high, ts_low, caplen, origlen, data, options
                     iface_id, ts_hi, ts_lo, caplen, _orig = epb_s.unpack_from(buf, pos + 8)
                     data_at = pos + 28
-                    if caplen > end - data_at:
-                        raise self._error(offset, f"captured length {caplen} exceeds the block body")
+                    if caplen > end - data_at:  # the block's frame is whole (both lengths agree): skip it
+                        self._warn(offset, f"captured length {caplen} exceeds the block body; packet skipped")
+                        self.skipped_blocks += 1
+                        offset += total
+                        continue
                     if iface_id >= len(interfaces):
                         self._warn(offset, f"packet names interface {iface_id}, which is not described; skipped")
                         self.skipped_blocks += 1
@@ -401,8 +407,10 @@ class PcapngReader:
             if len(body) < 20:
                 raise self._error(offset, "enhanced packet body too short")
             iface_id, ts_hi, ts_lo, caplen, _orig = struct.unpack_from(endian + "IIIII", body)
-            if caplen > len(body) - 20:
-                raise self._error(offset, f"captured length {caplen} exceeds the block body")
+            if caplen > len(body) - 20:  # the frame around it is whole: the packet alone is lost
+                self._warn(offset, f"captured length {caplen} exceeds the block body; packet skipped")
+                self.skipped_blocks += 1
+                return None
             if iface_id >= len(self.interfaces):
                 self._warn(offset, f"packet names interface {iface_id}, which is not described; skipped")
                 self.skipped_blocks += 1
