@@ -306,3 +306,17 @@ def test_the_emulated_can_node_stops_when_its_bus_is_shut_under_it():
     clock.advance(0.05)  # raised CanOperationError out of the clock's callback before
     assert node.frames_sent == sent
     node.close()
+
+
+def test_tune_json_is_a_document_even_when_no_capture_could_be_tuned_on(tmp_path, capsys):
+    import json
+
+    empty = tmp_path / "empty.pcapng"
+    empty.write_bytes(b"")
+    code = main(["-q", "tune", str(empty), "--vary", "gyro_arw_rad_per_rtsec=1e-4:1e-3:3", "--json",
+                 "--no-progress"])
+    out = capsys.readouterr().out
+    assert code == 2  # every capture was bad input
+    doc = json.loads(out)
+    assert doc["captures"] == [] and doc["settings"] == 3
+    assert [f["capture"] for f in doc["failed"]] == [str(empty)]

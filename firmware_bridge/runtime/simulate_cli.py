@@ -215,11 +215,17 @@ def simulate_command(args: Any, cfg: BridgeConfig) -> int:
     results = [first if i == 0 and first is not None else result_of(rec, spec)
                for i, (rec, spec) in enumerate(zip(records, specs)) if rec is not None]
     _report_failures("simulate", outcome.failures)
+    failed = [{"seed": int(f.label.removeprefix("seed ")) if f.label.removeprefix("seed ").isdigit() else f.label,
+               "error": f.error} for f in outcome.failures]
     if not results:
         if outcome.exit_code == 1:  # (2: every run failed on its input, each named above)
             print("firmware-bridge: simulate: no run succeeded", file=sys.stderr)
+        if args.json:  # a document still (as fleet replay's and tune's): the runs and why each failed
+            print(json.dumps({"runs": 0, "failed": failed}, indent=2))
         return outcome.exit_code
     summary = summarize(results)
+    if failed:
+        summary["failed"] = failed
     if getattr(args, "summary", None):
         from firmware_bridge.cluster.montecarlo import SIMULATE_COLUMNS, simulate_rows
         from firmware_bridge.cluster.tables import write_table

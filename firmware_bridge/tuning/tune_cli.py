@@ -55,9 +55,13 @@ def tune_command(args: Any, cfg: BridgeConfig) -> int:
     for failure in outcome.failures:
         print(f"firmware-bridge: tune: {failure}", file=sys.stderr)
     done = outcome.succeeded
+    failed = [{"capture": f.label.removeprefix("capture "), "error": f.error} for f in outcome.failures]
     if not done:
         if outcome.exit_code == 1:  # (2: every capture was bad input, each named above)
             print("firmware-bridge: tune: no capture could be tuned on", file=sys.stderr)
+        if args.json:  # a document still, as fleet replay's: what was tried and why each failed
+            print(json.dumps({"captures": [], "mode": args.mode, "settings": len(tried), "failed": failed},
+                             indent=2))
         return outcome.exit_code
     ranking, current = rank(done, every, dict(cfg.filter.noise))
     best = ranking[0]
@@ -69,8 +73,7 @@ def tune_command(args: Any, cfg: BridgeConfig) -> int:
         print(json.dumps(json_safe({"captures": [r["path"] for r in done], "fused_ticks": fused, "mode": args.mode,
                                     "settings": len(tried), "ranking": ranking[:args.top], "current": current,
                                     "best": best["noise"], "snippet": snippet,
-                                    "failed": [{"capture": f.label.removeprefix("capture "), "error": f.error}
-                                               for f in outcome.failures]}), indent=2, allow_nan=False))
+                                    "failed": failed}), indent=2, allow_nan=False))
         return outcome.exit_code
     names = [v.name for v in args.vary]
     lines = [f"tune: {how} over {len(done)} capture(s), {fused} fused ticks, mode {args.mode}; "
