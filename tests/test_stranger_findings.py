@@ -320,3 +320,23 @@ def test_tune_json_is_a_document_even_when_no_capture_could_be_tuned_on(tmp_path
     doc = json.loads(out)
     assert doc["captures"] == [] and doc["settings"] == 3
     assert [f["capture"] for f in doc["failed"]] == [str(empty)]
+
+
+def test_a_file_system_without_locks_still_gets_its_file_written(tmp_path, monkeypatch, caplog):
+    # some NFS mounts (a cluster's shared storage, where fleet replay writes) refuse flock with ENOLCK:
+    # that is no holder, so the file is written unlocked with a warning, and no lock file is left
+    import errno
+
+    import firmware_bridge.runtime.outputs as outputs
+
+    def no_locks(fd, op):
+        raise OSError(errno.ENOLCK, "No locks available")
+
+    monkeypatch.setattr(outputs.fcntl, "flock", no_locks)
+    out = tmp_path / "est.jsonl"
+    with caplog.at_level("WARNING", logger="firmware_bridge.runtime.outputs"):
+        with atomic_write(out) as fh:
+            fh.write("x\n")
+    assert out.read_text() == "x\n"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["est.jsonl"]
+    assert any("cannot lock" in r.getMessage() for r in caplog.records)

@@ -31,6 +31,7 @@ import contextlib
 import errno
 import fcntl
 import functools
+import logging
 import os
 import stat as stat_
 import tempfile
@@ -39,6 +40,8 @@ from pathlib import Path
 from typing import IO, Any
 
 from firmware_bridge.errors import OutputFailed, OutputInUse
+
+log = logging.getLogger(__name__)
 
 __all__ = ["output_problem", "dir_output_problem", "clash_problem", "AtomicFile", "atomic_write", "OutputLock",
            "lock_outputs"]
@@ -244,6 +247,12 @@ class OutputLock:
             except OSError as exc:
                 holder = _read_pid(fd)
                 os.close(fd)
+                if exc.errno in _NO_LOCKS:  # a file system without flock (some NFS mounts): write unlocked
+                    with contextlib.suppress(OSError):
+                        os.unlink(self.lock_path)
+                    log.warning("%s: this file system cannot lock (%s); written without the lock",
+                                self.path, exc.strerror or exc)
+                    return self
                 if exc.errno not in (errno.EWOULDBLOCK, errno.EAGAIN, errno.EACCES):
                     raise
                 raise OutputInUse(self.path, holder) from None
@@ -276,6 +285,11 @@ class OutputLock:
 
     def __exit__(self, *exc: object) -> None:
         self.release()
+
+
+#: flock errors that say the file system has no locks, not that someone holds this one
+_NO_LOCKS = frozenset(e for e in (getattr(errno, n, None) for n in ("ENOLCK", "EOPNOTSUPP", "ENOTSUP", "ENOSYS"))
+                      if e is not None)
 
 
 def _read_pid(fd: int) -> int | None:
