@@ -122,8 +122,10 @@ class AtomicFile:
     takes the target's :class:`OutputLock` until the commit or discard (OutputInUse while a running
     daemon writes that file: a replay's estimates must not replace its records)."""
 
-    def __init__(self, path: str | os.PathLike[str], mode: str = "w", **open_kwargs: Any) -> None:
+    def __init__(self, path: str | os.PathLike[str], mode: str = "w", *, keep_suffix: bool = False,
+                 **open_kwargs: Any) -> None:
         self.path = Path(os.fspath(path))
+        self._suffix = f".tmp{self.path.suffix}" if keep_suffix else ".tmp"  # (a writer that reads the suffix)
         self._mode = mode
         self._open_kwargs = open_kwargs
         self._tmp: Path | None = None
@@ -150,7 +152,7 @@ class AtomicFile:
             if self._lock is None:
                 self._lock = OutputLock(self.path).acquire()
             try:
-                fd, tmp = tempfile.mkstemp(prefix=f".{self.path.name}.", suffix=".tmp", dir=self.path.parent)
+                fd, tmp = tempfile.mkstemp(prefix=f".{self.path.name}.", suffix=self._suffix, dir=self.path.parent)
             except BaseException:
                 self._unlock()
                 raise

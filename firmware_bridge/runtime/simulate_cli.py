@@ -243,14 +243,15 @@ def simulate_command(args: Any, cfg: BridgeConfig) -> int:
         summary["paper"] = paper_table(summary)
     if args.plot and first is not None:
         from firmware_bridge.plotting import plot_run
+        from firmware_bridge.runtime.outputs import AtomicFile
 
-        plot_path = Path(args.plot)
-        tmp = plot_path.with_name(f".{plot_path.stem}.tmp{plot_path.suffix}")  # the suffix names the format
+        target = AtomicFile(args.plot, mode="wb", keep_suffix=True)  # matplotlib takes the format from the suffix
         try:
-            plot_run(first, str(tmp))
-            os.replace(tmp, plot_path)
-        finally:
-            tmp.unlink(missing_ok=True)
+            plot_run(first, str(target.temp_path))
+        except BaseException:
+            target.discard()
+            raise
+        target.commit()
     if args.json:
         print(json.dumps(json_safe(summary), indent=2, allow_nan=False))
     else:
