@@ -23,7 +23,9 @@ import argparse
 import json
 import logging
 import os
+import signal
 import sys
+import threading
 from typing import Any, NoReturn
 
 from firmware_bridge import __version__
@@ -66,7 +68,7 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--passthrough", nargs="?", const="127.0.0.1:8101", metavar="HOST:PORT",
                    help="serve P2OS to the robot's application (default 127.0.0.1:8101; loopback unless you "
                         "name another address); overrides [passthrough] listen")
-    r.add_argument("--passthrough-pty", nargs="?", const="auto", metavar="LINK",
+    r.add_argument("--passthrough-pty", nargs="?", const="auto", type=_pty_link_or_auto, metavar="LINK",
                    help="serve it on a new pseudo-terminal instead, symlinked at LINK (without LINK: the "
                         "device path is logged); overrides [passthrough] pty")
     r.add_argument("--mcap", type=out_file, metavar="FILE.mcap", help="ROS 2 messages to an MCAP file (the ros extra)")
@@ -228,6 +230,11 @@ def _host_port_text(text: str) -> str:
     return text
 
 
+def _pty_link_or_auto(text: str) -> str:
+    """``run --passthrough-pty [LINK]``: as ``emulate --pty LINK`` (checked before anything runs), or "auto"."""
+    return text if text == "auto" else _pty_link(text)
+
+
 def _pty_link(text: str) -> str:
     """``emulate --pty LINK``: a symlink to make; its folder must exist, and no other file may be there."""
     if not text:
@@ -378,8 +385,11 @@ def main(argv: list[str] | None = None) -> int:
         sub.error(f"unrecognized arguments: {' '.join(extra)}")
     _check_combinations(args)
     _setup_logging(args)
+    previous = _terminate_as_interrupt()
     try:
         return _dispatch(args)
+    except _Terminated:  # SIGTERM: unwound as Ctrl-C is (no temporary file, no lock file left), exit 128 + 15
+        return 143
     except ConfigError as exc:
         print(f"firmware-bridge: config error: {exc}", file=sys.stderr)
         return 2
@@ -402,6 +412,26 @@ def main(argv: list[str] | None = None) -> int:
         return 1
     except KeyboardInterrupt:
         return 130
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
+
+
+class _Terminated(BaseException):
+    """SIGTERM in a one-shot command, raised where the main thread is (a BaseException: no ``except Exception``
+    of the work takes it, every ``finally`` and discard runs)."""
+
+
+def _terminate_as_interrupt() -> Any:
+    """Make SIGTERM unwind the main thread (the previous handler, to restore; None off the main thread).
+    ``run`` and ``emulate`` install their own (a clean stop) over it."""
+    if threading.current_thread() is not threading.main_thread():
+        return None
+
+    def terminate(signum: int, frame: Any) -> None:
+        raise _Terminated()
+
+    return signal.signal(signal.SIGTERM, terminate)
 
 
 def _check_ros(args: argparse.Namespace, cfg: Any) -> None:

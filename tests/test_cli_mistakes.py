@@ -147,8 +147,9 @@ CASES = {
         ("run", "--passthrough", "999.1.1.1:8101", "--duration", "2"), 2, "cannot listen on 999.1.1.1:8101"),
     "run --passthrough on a busy port": Case(("run", "--passthrough", "127.0.0.1:{busy_port}", "--duration", "2"), 1,
                                              "cannot listen for the pass-through"),
-    "run --passthrough-pty in a missing folder": Case(("run", "--passthrough-pty", "missing/tty", "--duration", "2"), 1,
-                                                      "cannot create the pty link missing/tty"),
+    # checked when parsed, as emulate --pty is (it was exit 1 after the start-up, and left a capture)
+    "run --passthrough-pty in a missing folder": Case(("run", "--passthrough-pty", "missing/tty", "--duration", "2"), 2,
+                                                      "folder 'missing' does not exist"),
 }
 
 

@@ -340,3 +340,84 @@ def test_a_file_system_without_locks_still_gets_its_file_written(tmp_path, monke
     assert out.read_text() == "x\n"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["est.jsonl"]
     assert any("cannot lock" in r.getMessage() for r in caplog.records)
+
+
+def test_sigterm_during_a_replay_leaves_the_old_outputs_and_no_temporary_or_lock_file(tmp_path):
+    # SIGTERM (a service manager, `timeout`) killed the process where it stood: a 15 MB temporary file and
+    # the lock file stayed, and `--mcap` (written in place) was a truncated MCAP; now it unwinds as Ctrl-C
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    cap = tmp_path / "big.pcapng"
+    simulate_run(RunSpec(route="rectangle", laps=3, modes=("og",), capture_path=str(cap)))
+    out, mcap = tmp_path / "est.jsonl", tmp_path / "est.mcap"
+    out.write_text("the previous replay\n")
+    mcap.write_bytes(b"the previous mcap")
+    env = {k: v for k, v in os.environ.items() if not k.startswith("FIRMWARE_BRIDGE")}
+    proc = subprocess.Popen([sys.executable, "-m", "firmware_bridge", "-q", "replay", str(cap), "--out", str(out),
+                             "--mcap", str(mcap), "--no-progress"], stdout=subprocess.DEVNULL,
+                            stderr=subprocess.PIPE, text=True, env=env, cwd=tmp_path)
+    try:
+        deadline = time.monotonic() + 120
+        # the replay has begun once its temporary files exist (both are made before the work)
+        while len(list(tmp_path.glob(".est.*.tmp"))) < 2 and proc.poll() is None and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert proc.poll() is None, "the replay ended before it could be signalled"
+        proc.send_signal(signal.SIGTERM)
+        code = proc.wait(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert code == 143, proc.stderr.read()
+    assert "Traceback" not in proc.stderr.read()
+    assert out.read_text() == "the previous replay\n" and mcap.read_bytes() == b"the previous mcap"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["big.pcapng", "est.jsonl", "est.mcap"]
+
+
+class _QuietRobot:
+    """What the pass-through asks of the robot driver, for a test of its own counters (no robot behind)."""
+    keepalive = True
+    robot_info = None
+    state = "syncing"
+    encoder_mode = 0
+    gyro = False
+    params = None
+
+    def add_frame_listener(self, fn):
+        pass
+
+    def remove_frame_listener(self, fn):
+        pass
+
+    def forward(self, data):
+        return True
+
+
+def test_the_pass_throughs_decoder_counts_add_up_over_applications():
+    # the status showed only the last application's junk and bad checksums (each one overwrote them)
+    import socket
+    import time
+
+    from firmware_bridge.runtime.passthrough import PassThrough
+
+    pt = PassThrough(_QuietRobot(), listen=("127.0.0.1", 0))
+    host, port = pt.start().removeprefix("tcp://").rsplit(":", 1)
+    junk = bytes(range(1, 40))  # no 0xFA 0xFB header in it: all of it is junk to a P2OS decoder
+    try:
+        for n in (1, 2):
+            with socket.create_connection((host, int(port)), timeout=5) as app:
+                app.sendall(junk)
+                deadline = time.monotonic() + 10
+                while pt.stats["app_decoder_junk_bytes"] < n * len(junk) and time.monotonic() < deadline:
+                    time.sleep(0.005)  # bounded polling on the counter, with a deadline
+            deadline = time.monotonic() + 10
+            while pt._link is not None and time.monotonic() < deadline:  # the application has left
+                time.sleep(0.005)
+            assert pt._link is None
+            assert pt.stats["app_decoder_junk_bytes"] == n * len(junk)
+    finally:
+        pt.stop()
+    assert pt.stats["applications"] == 2

@@ -75,19 +75,26 @@ def _both(first: Any, second: Any) -> Any:
     return call
 
 
-def _ros_sinks(args: Any, cfg: BridgeConfig, modes: list[str] | None, csv_log: bool) -> Any:
-    """The MCAP sink of ``--mcap`` / ``[sinks] mcap`` (inline: a replay is deterministic), or None."""
+def _ros_sinks(args: Any, cfg: BridgeConfig, modes: list[str] | None, csv_log: bool) -> tuple[Any, Any]:
+    """The MCAP sink of ``--mcap`` / ``[sinks] mcap`` (inline: a replay is deterministic) and the AtomicFile it
+    writes through (renamed over the target when the replay succeeds, as ``--out``), or (None, None)."""
     path = getattr(args, "mcap", None) or cfg.sinks.mcap
     if not path:
-        return None
+        return None, None
     from firmware_bridge.ros.attach import build_ros_sinks, start_sessions
     from firmware_bridge.runtime.sinks import SinkSet
 
-    sinks = SinkSet(build_ros_sinks(cfg, modes=modes or [cfg.filter.mode], mcap=path, foxglove=""), threaded=False)
+    target = AtomicFile(path, mode="wb")
+    try:
+        sinks = SinkSet(build_ros_sinks(cfg, modes=modes or [cfg.filter.mode], mcap=str(target.temp_path),
+                                        foxglove=""), threaded=False)
+    except BaseException:
+        target.discard()
+        raise
     if csv_log:  # a sensor log has no session: its times are the log's, only the estimate topics are written
         start_sessions(sinks, 0, {"source": "sensor log", "stamp": "the log's t_s", "wall_minus_clock_ns": "0"},
                        None)
-    return sinks
+    return sinks, target
 
 
 def replay_command(args: Any, cfg: BridgeConfig) -> int:
@@ -106,9 +113,17 @@ def replay_command(args: Any, cfg: BridgeConfig) -> int:
         from firmware_bridge.capture.session import replay_modes
 
         modes = replay_modes(path, modes, cfg.filter.mode)
-    ros = _ros_sinks(args, cfg, modes, csv_log)
+    ros, ros_target = _ros_sinks(args, cfg, modes, csv_log)
     out = getattr(args, "out", None)
-    target = AtomicFile(out, encoding="utf-8") if out and out != "-" else None
+    try:
+        target = AtomicFile(out, encoding="utf-8") if out and out != "-" else None
+        if target is not None:
+            target.open()  # (its lock now: a running daemon's file is refused before the work)
+    except BaseException:
+        if ros_target is not None:
+            ros.close()
+            ros_target.discard()
+        raise
     sink = None
     if out == "-":
         sink = JsonLinesSink("-")
@@ -155,11 +170,12 @@ def replay_command(args: Any, cfg: BridgeConfig) -> int:
             sink.close()
         if ros is not None:
             ros.close()
-        if target is not None:
-            if ok:
-                target.commit()
-            else:
-                target.discard()
+        for done in (target, ros_target):
+            if done is not None:
+                if ok:
+                    done.commit()
+                else:
+                    done.discard()
     summary = summary_of(path, result)
     if getattr(args, "json", False):
         print(json.dumps(json_safe(summary), indent=2, default=str, allow_nan=False))

@@ -88,6 +88,9 @@ def rewrite_sip_pose(frame: Frame, pose: tuple[float, float, float], params: Any
     return encode_frame(frame.type_id, bytes(payload))
 
 
+#: the P2OS decoder counts of the applications' bytes, summed over every application in the status
+_DECODER_COUNTS = ("junk_bytes", "bad_checksum", "bad_length")
+
 class _AppLink:
     """One application's connection: its stream (tapped when capturing), session, outgoing queue."""
 
@@ -145,6 +148,7 @@ class PassThrough:
         self.pose_source = pose_source
         self.capture = capture
         self.stats: Counter[str] = Counter()
+        self._decoder_done: Counter[str] = Counter()  # the decoder counts of the applications that left
         self.where: str | None = None
         self._stop = threading.Event()
         self._threads: list[threading.Thread] = []  # the accept / pty thread
@@ -370,6 +374,9 @@ class PassThrough:
             else:
                 log.info("pass-through: %s left before OPEN (%s)", peer, reason)
             self.stats["queue_dropped"] += link.dropped
+            for key in _DECODER_COUNTS:
+                self._decoder_done[key] += link.decoder.stats[key]
+                self.stats[f"app_decoder_{key}"] = self._decoder_done[key]
             self.stats.update({f"app_{k}": v for k, v in session.stats.items()})
             try:
                 stream.close()
@@ -394,8 +401,8 @@ class PassThrough:
                     log.info("pass-through: %s opened its session", link.peer)
                 elif isinstance(action, Closed):
                     return True
-        for key in ("junk_bytes", "bad_checksum", "bad_length"):
-            self.stats[f"app_decoder_{key}"] = link.decoder.stats[key]
+        for key in _DECODER_COUNTS:  # every application's, not the last one's alone
+            self.stats[f"app_decoder_{key}"] = self._decoder_done[key] + link.decoder.stats[key]
         return False
 
     def _leave(self, session: AppSession, peer: str, reason: str) -> None:
