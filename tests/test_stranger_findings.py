@@ -371,10 +371,12 @@ def test_sigterm_during_a_replay_leaves_the_old_outputs_and_no_temporary_or_lock
         if proc.poll() is None:
             proc.kill()
             proc.wait()
-    assert code == 143, proc.stderr.read()
-    assert "Traceback" not in proc.stderr.read()
-    assert out.read_text() == "the previous replay\n" and mcap.read_bytes() == b"the previous mcap"
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["big.pcapng", "est.jsonl", "est.mcap"]
+    err = proc.stderr.read()
+    left = sorted(p.name for p in tmp_path.iterdir())
+    assert code == 143, (code, err, left)
+    assert "Traceback" not in err
+    assert out.read_text() == "the previous replay\n" and mcap.read_bytes() == b"the previous mcap", (err, left)
+    assert left == ["big.pcapng", "est.jsonl", "est.mcap"], (err, left)
 
 
 class _QuietRobot:
@@ -421,3 +423,50 @@ def test_the_pass_throughs_decoder_counts_add_up_over_applications():
     finally:
         pt.stop()
     assert pt.stats["applications"] == 2
+
+
+@pytest.mark.parametrize("answer", [b"", b"HTTP/1.0 400 Bad Request\r\n\r\n" + b"\xff" * 64])
+def test_an_executor_address_that_is_no_dask_scheduler_is_one_error_in_bounded_time(answer):
+    # a server that accepts and never answers hung simulate for good; one that answers HTTP made the
+    # client read a length of exabytes (MemoryError, a traceback). The client runs in a child process:
+    # the stuck connection's IO loop thread is the one thing it cannot take back.
+    import socket
+    import subprocess
+    import sys
+
+    pytest.importorskip("distributed")
+    server = socket.create_server(("127.0.0.1", 0))
+    server.settimeout(0.1)
+    port = server.getsockname()[1]
+    stop = threading.Event()
+    conns: list = []
+
+    def serve():
+        while not stop.is_set():
+            try:
+                conn, _ = server.accept()
+            except TimeoutError:
+                continue
+            conns.append(conn)
+            if answer:
+                conn.sendall(answer)
+
+    thread = threading.Thread(target=serve)
+    thread.start()
+    child = ("import distributed, firmware_bridge.cluster.executor as e\n"
+             "from firmware_bridge.errors import BridgeError\n"
+             "e.CONNECT_TIMEOUT_S = 0.5\n"
+             "try:\n"
+             f"    e._connect_dask(distributed, e.executor_spec('dask://127.0.0.1:{port}'))\n"
+             "except BridgeError as exc:\n"
+             "    print(exc)\n")
+    try:
+        proc = subprocess.run([sys.executable, "-c", child], capture_output=True, text=True, timeout=60)
+    finally:
+        stop.set()
+        thread.join(10)
+        server.close()
+        for conn in conns:
+            conn.close()
+    assert proc.stdout.startswith(f"cannot reach the Dask scheduler at dask://127.0.0.1:{port}"), proc
+    assert "Traceback" not in proc.stderr

@@ -263,6 +263,35 @@ def _run_local(fn: Callable[[Any], Any], tasks: Sequence[Any], workers: int | No
     return out
 
 
+def _connect_dask(distributed: Any, spec: ExecutorSpec) -> Any:
+    """A Client of the scheduler at ``spec``, or BridgeError within a bounded time: the Client's own timeout
+    does not bound a server that accepts and never answers, and a server that answers in another protocol
+    (HTTP) made it read a length of exabytes (MemoryError); both were a hang or a traceback."""
+    import threading
+
+    got: dict[str, Any] = {}
+
+    def connect() -> None:
+        try:
+            got["client"] = distributed.Client(spec.address, timeout=CONNECT_TIMEOUT_S)
+        except BaseException as exc:  # noqa: BLE001 - handed to the caller's thread, which names it
+            got["error"] = exc
+
+    thread = threading.Thread(target=connect, name="dask-connect", daemon=True)  # (a stuck one cannot hold exit)
+    thread.start()
+    thread.join(2.0 * CONNECT_TIMEOUT_S)
+    if thread.is_alive():
+        raise BridgeError(f"cannot reach the Dask scheduler at {spec}: no answer in {2 * CONNECT_TIMEOUT_S:g} s "
+                          "(is it a Dask scheduler?)")
+    exc = got.get("error")
+    if isinstance(exc, (OSError, TimeoutError)):
+        raise BridgeError(f"cannot reach the Dask scheduler at {spec}: {exc}") from None
+    if exc is not None:
+        raise BridgeError(f"cannot reach the Dask scheduler at {spec}: it does not answer as one "
+                          f"({type(exc).__name__}: {str(exc)[:120]})") from None
+    return got["client"]
+
+
 def _run_dask(fn: Callable[[Any], Any], tasks: Sequence[Any], spec: ExecutorSpec, workers: int | None,
               label: Callable[[Any], str], progress: Any, name: str) -> Outcome:
     import distributed
@@ -272,7 +301,7 @@ def _run_dask(fn: Callable[[Any], Any], tasks: Sequence[Any], spec: ExecutorSpec
     cluster = None
     try:
         if spec.address:
-            client = distributed.Client(spec.address, timeout=CONNECT_TIMEOUT_S)
+            client = _connect_dask(distributed, spec)
         else:
             cluster = distributed.LocalCluster(n_workers=workers or os.cpu_count() or 1, threads_per_worker=1,
                                                processes=True, dashboard_address=None)
