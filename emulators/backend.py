@@ -17,6 +17,7 @@ from typing import Any
 
 from emulators.rig import EmulatedRig, RigOptions
 from firmware_bridge.errors import UnknownBackend
+from firmware_bridge.transport.check import kind_name
 from firmware_bridge.transport.registry import TransportUrl
 
 __all__ = ["check_url", "open_stream", "open_i2c", "open_can", "build_rig", "rig_for", "RigOptions", "EmulatedRig"]
@@ -42,19 +43,21 @@ def rig_for(clock: Any, rig: EmulatedRig | None = None) -> EmulatedRig:
     return existing
 
 
-_EMULATED = {"pioneer": "a byte stream", "i2c": "an I2C bus", "can": "a CAN bus"}
+#: the emulated device of each kind of transport (``emu:pioneer`` is a byte stream, ...)
+_DEVICE_OF_KIND = {"stream": "pioneer", "i2c": "i2c", "can": "can"}
+_KIND_OF_DEVICE = {device: kind for kind, device in _DEVICE_OF_KIND.items()}
 
 
 def _check(parsed: TransportUrl, expected: str) -> None:
     if parsed.target != expected:
-        what = (f"is {_EMULATED[parsed.target]}, not {_EMULATED[expected]}"
-                if parsed.target in _EMULATED else f"unknown emulated device {parsed.target!r}")
+        what = (f"is {kind_name(_KIND_OF_DEVICE[parsed.target])}, not {kind_name(_KIND_OF_DEVICE[expected])}"
+                if parsed.target in _KIND_OF_DEVICE else f"unknown emulated device {parsed.target!r}")
         raise UnknownBackend(f"{what} (use emu:{expected} here)", port=parsed.raw)
 
 
 def check_url(parsed: TransportUrl, kind: str) -> None:
     """``config check``: the emulated device named by an ``emu:`` URL of this ``kind`` exists."""
-    _check(parsed, {"stream": "pioneer", "i2c": "i2c", "can": "can"}[kind])
+    _check(parsed, _DEVICE_OF_KIND[kind])
 
 
 def open_stream(parsed: TransportUrl, *, clock: Any = None, rig: EmulatedRig | None = None, **_: Any) -> Any:

@@ -25,7 +25,7 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
-from firmware_bridge.errors import ConfigError
+from firmware_bridge.errors import ConfigError, with_article
 from firmware_bridge.protocols.ads1115 import PGA_FS_V
 
 __all__ = [
@@ -299,11 +299,6 @@ def _type_ok(value: Any, hint: Any) -> bool:
     return isinstance(value, hint)
 
 
-def _a(noun: str) -> str:
-    """``noun`` with its indefinite article: "an integer", "a number", "an I2C bus"."""
-    return f"{'an' if noun[:1].lower() in 'aeio' or noun.startswith(('I2C', 'HOST')) else 'a'} {noun}"
-
-
 def _type_name(hint: Any) -> str:
     origin = typing.get_origin(hint)
     if origin in (types.UnionType, typing.Union):
@@ -333,10 +328,10 @@ def _build_section(cls: type, data: Any, section: str, source: str) -> Any:
             item_hint = typing.get_args(hint)[1]
             for name, item in value.items():
                 if not _type_ok(item, item_hint):
-                    raise ConfigError(f"must be {_a(_type_name(item_hint))}, got {item!r}", key=f"{full}.{name}",
+                    raise ConfigError(f"must be {with_article(_type_name(item_hint))}, got {item!r}", key=f"{full}.{name}",
                                       source=source)
         if not _type_ok(value, hint):
-            raise ConfigError(f"must be {_a(_type_name(hint))}, got {value!r}", key=full, source=source)
+            raise ConfigError(f"must be {with_article(_type_name(hint))}, got {value!r}", key=full, source=source)
         if hint is float or (typing.get_origin(hint) in (types.UnionType, typing.Union) and isinstance(value, int)
                              and float in typing.get_args(hint) and not isinstance(value, bool)):
             value = float(value)

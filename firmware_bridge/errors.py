@@ -176,6 +176,11 @@ class EstimationError(BridgeError, ArithmeticError):
 NO_DEVICE_ERRNOS = frozenset({_errno.EREMOTEIO, _errno.ENXIO, _errno.ENODEV})
 
 
+def with_article(noun: str) -> str:
+    """``noun`` with its indefinite article, for messages: "an integer", "a number", "an I2C bus"."""
+    return f"{'an' if noun[:1].lower() in 'aeio' or noun.startswith(('I2C', 'HOST')) else 'a'} {noun}"
+
+
 def translate_bus_errno(exc: OSError, *, port: str, address: int | None) -> TransportError:
     """Map an ``OSError`` raised by a kernel bus call to the project's error tree.
 

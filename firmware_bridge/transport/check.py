@@ -16,10 +16,10 @@ from __future__ import annotations
 
 from typing import Literal
 
-from firmware_bridge.errors import UnknownBackend
+from firmware_bridge.errors import UnknownBackend, with_article
 from firmware_bridge.transport.registry import BYTE_STREAM_BACKENDS, TransportUrl, load_plugin, parse_url
 
-__all__ = ["check_url", "Kind"]
+__all__ = ["check_url", "kind_name", "Kind"]
 
 Kind = Literal["stream", "i2c", "can"]
 _OPENER = {"stream": "open_stream", "i2c": "open_i2c", "can": "open_can"}
@@ -50,7 +50,7 @@ def check_url(url: str, kind: Kind) -> TransportUrl:
         can_settings(parsed)
         return parsed
     if parsed.scheme in ("i2c", "can") or parsed.scheme in BYTE_STREAM_BACKENDS:
-        raise UnknownBackend(f"{url!r} is {_article(_scheme_kind(parsed.scheme))}, not {_article(_WHAT[kind])}",
+        raise UnknownBackend(f"{url!r} is {with_article(_scheme_kind(parsed.scheme))}, not {kind_name(kind)}",
                              port=url)
     plugin = load_plugin(parsed.scheme)  # UnknownBackend listing the schemes when there is no such plugin
     if not hasattr(plugin, _OPENER[kind]):
@@ -61,8 +61,9 @@ def check_url(url: str, kind: Kind) -> TransportUrl:
     return parsed
 
 
-def _article(noun: str) -> str:
-    return f"{'an' if noun[:1] in 'aeiouAEIO' or noun.startswith('I2C') else 'a'} {noun}"
+def kind_name(kind: Kind) -> str:
+    """What a ``kind`` of transport is called in messages, with its article ("an I2C bus")."""
+    return with_article(_WHAT[kind])
 
 
 def _scheme_kind(scheme: str) -> str:
