@@ -497,30 +497,20 @@ def _dispatch(args: argparse.Namespace) -> int:
             print(json.dumps(report, indent=2, default=str) if args.json else format_inspection(report))
             return 0
         from firmware_bridge.capture.export import export_csv, export_mcap
-        from firmware_bridge.runtime.outputs import AtomicFile
+        from firmware_bridge.runtime.outputs import atomic_path
 
         cfg = _load_config(args.config)
         if args.mcap:
             _check_ros(args, cfg)
         if args.csv:
-            target = AtomicFile(args.csv)  # the CSV appears only when the export succeeded
-            try:
-                n = export_csv(args.file, str(target.temp_path), cfg)
-            except BaseException:
-                target.discard()
-                raise
-            target.commit()
+            with atomic_path(args.csv, "w") as tmp:  # the CSV appears only when the export succeeded
+                n = export_csv(args.file, str(tmp), cfg)
             print(f"{args.csv}: {n} rows", file=sys.stderr)
         if args.mcap:
-            target = AtomicFile(args.mcap, mode="wb")  # as the CSV: no half-written MCAP after a failure
-            try:
-                n = export_mcap(args.file, str(target.temp_path), cfg)
+            with atomic_path(args.mcap) as tmp:  # as the CSV: no half-written MCAP after a failure
+                n = export_mcap(args.file, str(tmp), cfg)
                 if n == 0:
                     raise CaptureError("nothing to export: no message came out of it", path=args.file)
-            except BaseException:
-                target.discard()
-                raise
-            target.commit()
             print(f"{args.mcap}: {n} messages", file=sys.stderr)
         return 0
     if args.command == "replay":

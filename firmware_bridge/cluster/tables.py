@@ -12,7 +12,7 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
-from firmware_bridge.runtime.outputs import AtomicFile
+from firmware_bridge.runtime.outputs import atomic_path
 
 __all__ = ["Column", "write_table", "TYPES"]
 
@@ -52,11 +52,6 @@ def write_table(path: str, rows: Sequence[Mapping[str, Any]], columns: Sequence[
             raise ValueError(f"row has keys that are not columns: {', '.join(sorted(extra))}")
     data = {c.name: [row.get(c.name) for row in rows] for c in columns}
     table = pa.Table.from_pydict(data, schema=_schema(columns))
-    target = AtomicFile(path, mode="wb")
-    try:
-        pq.write_table(table, str(target.temp_path))
-    except BaseException:
-        target.discard()
-        raise
-    target.commit()
+    with atomic_path(path) as tmp:
+        pq.write_table(table, str(tmp))
     return len(rows)

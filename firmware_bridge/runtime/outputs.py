@@ -43,8 +43,8 @@ from firmware_bridge.errors import OutputFailed, OutputInUse
 
 log = logging.getLogger(__name__)
 
-__all__ = ["output_problem", "dir_output_problem", "clash_problem", "AtomicFile", "atomic_write", "OutputLock",
-           "lock_outputs"]
+__all__ = ["output_problem", "dir_output_problem", "clash_problem", "AtomicFile", "atomic_path", "atomic_write",
+           "OutputLock", "lock_outputs"]
 
 
 def output_problem(path: str | os.PathLike[str], *, allow_stdout: bool = False) -> str | None:
@@ -85,21 +85,21 @@ def clash_problem(outputs: Sequence[tuple[str, str | None]], inputs: Sequence[tu
                   ) -> str | None:
     """Why these (name, path) outputs cannot all be written next to these inputs, or None: an output that is
     an input, or two outputs that are one file (module docstring). Empty paths and ``-`` are skipped."""
-    seen: dict[tuple[object, ...], str] = {}
+    read: dict[tuple[object, ...], str | None] = {}
     for _where, path in inputs:
         key = _identity(path or "")
         if key is not None:
-            seen.setdefault(key, f"the input {path}")
+            read.setdefault(key, path)
+    written: dict[tuple[object, ...], str] = {}
     for where, path in outputs:
         key = _identity(path or "")
         if key is None:
             continue
-        other = seen.get(key)
-        if other is not None:
-            if other.startswith("the input "):
-                return f"{where} {path} is {other}: it would be overwritten"
-            return f"{where} and {other} are the same file ({path}): give each its own"
-        seen[key] = where
+        if key in read:
+            return f"{where} {path} is the input {read[key]}: it would be overwritten"
+        if key in written:
+            return f"{where} and {written[key]} are the same file ({path}): give each its own"
+        written[key] = where
     return None
 
 
@@ -208,6 +208,20 @@ def _umask() -> int:
     mask = os.umask(0o022)
     os.umask(mask)
     return mask
+
+
+@contextlib.contextmanager
+def atomic_path(path: str | os.PathLike[str], mode: str = "wb", *, keep_suffix: bool = False) -> Iterator[Path]:
+    """``with atomic_path(p) as tmp: writer(tmp)``, for writers that open a path themselves (an MCAP or Parquet
+    writer, matplotlib): ``p`` appears only if the block completes (:class:`AtomicFile`; ``keep_suffix`` for a
+    writer that reads the format from the name)."""
+    f = AtomicFile(path, mode, keep_suffix=keep_suffix)
+    try:
+        yield f.temp_path
+    except BaseException:
+        f.discard()
+        raise
+    f.commit()
 
 
 @contextlib.contextmanager

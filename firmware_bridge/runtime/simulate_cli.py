@@ -243,15 +243,10 @@ def simulate_command(args: Any, cfg: BridgeConfig) -> int:
         summary["paper"] = paper_table(summary)
     if args.plot and first is not None:
         from firmware_bridge.plotting import plot_run
-        from firmware_bridge.runtime.outputs import AtomicFile
+        from firmware_bridge.runtime.outputs import atomic_path
 
-        target = AtomicFile(args.plot, mode="wb", keep_suffix=True)  # matplotlib takes the format from the suffix
-        try:
-            plot_run(first, str(target.temp_path))
-        except BaseException:
-            target.discard()
-            raise
-        target.commit()
+        with atomic_path(args.plot, keep_suffix=True) as tmp:  # matplotlib takes the format from the suffix
+            plot_run(first, str(tmp))
     if args.json:
         print(json.dumps(json_safe(summary), indent=2, allow_nan=False))
     else:
