@@ -122,6 +122,11 @@ class TaskFailure:
             return f"{self.label}: bad input, not retried: {self.error}"
         return f"{self.label}: failed {ATTEMPTS} times: {self.error}"
 
+    def record(self, what: str, convert: Callable[[str], Any] = str) -> dict[str, Any]:
+        """The ``--json`` entry of ``failed``: ``{what: the label without "what ", "error": ...}``
+        (``record("capture")``, ``record("seed", int)``)."""
+        return {what: convert(self.label.removeprefix(f"{what} ")), "error": self.error}
+
 
 @dataclass(frozen=True)
 class _BadInput:

@@ -301,8 +301,8 @@ def fleet_command(args: Any, cfg: BridgeConfig) -> int:
         print(f"firmware-bridge: replay: {failure}", file=sys.stderr)
     if args.json:
         print(json.dumps(json_safe({"captures": [r["summary"] for r in done],
-                                    "failed": [{"capture": f.label.removeprefix("capture "), "error": f.error}
-                                               for f in outcome.failures]}), indent=2, allow_nan=False))
+                                    "failed": [f.record("capture") for f in outcome.failures]}),
+                         indent=2, allow_nan=False))
     else:
         for r in done:
             s = r["summary"]

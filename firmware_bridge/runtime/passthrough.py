@@ -91,6 +91,7 @@ def rewrite_sip_pose(frame: Frame, pose: tuple[float, float, float], params: Any
 #: the P2OS decoder counts of the applications' bytes, summed over every application in the status
 _DECODER_COUNTS = ("junk_bytes", "bad_checksum", "bad_length")
 
+
 class _AppLink:
     """One application's connection: its stream (tapped when capturing), session, outgoing queue."""
 
@@ -374,7 +375,7 @@ class PassThrough:
             else:
                 log.info("pass-through: %s left before OPEN (%s)", peer, reason)
             self.stats["queue_dropped"] += link.dropped
-            for key in _DECODER_COUNTS:
+            for key in _DECODER_COUNTS:  # (set here too: a CLOSE returns from _on_app_bytes before its count)
                 self._decoder_done[key] += link.decoder.stats[key]
                 self.stats[f"app_decoder_{key}"] = self._decoder_done[key]
             self.stats.update({f"app_{k}": v for k, v in session.stats.items()})

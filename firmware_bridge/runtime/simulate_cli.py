@@ -215,8 +215,7 @@ def simulate_command(args: Any, cfg: BridgeConfig) -> int:
     results = [first if i == 0 and first is not None else result_of(rec, spec)
                for i, (rec, spec) in enumerate(zip(records, specs)) if rec is not None]
     _report_failures("simulate", outcome.failures)
-    failed = [{"seed": int(f.label.removeprefix("seed ")) if f.label.removeprefix("seed ").isdigit() else f.label,
-               "error": f.error} for f in outcome.failures]
+    failed = [f.record("seed", int) for f in outcome.failures]  # (sim_label: "seed N")
     if not results:
         if outcome.exit_code == 1:  # (2: every run failed on its input, each named above)
             print("firmware-bridge: simulate: no run succeeded", file=sys.stderr)

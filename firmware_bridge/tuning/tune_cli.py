@@ -55,7 +55,7 @@ def tune_command(args: Any, cfg: BridgeConfig) -> int:
     for failure in outcome.failures:
         print(f"firmware-bridge: tune: {failure}", file=sys.stderr)
     done = outcome.succeeded
-    failed = [{"capture": f.label.removeprefix("capture "), "error": f.error} for f in outcome.failures]
+    failed = [f.record("capture") for f in outcome.failures]
     if not done:
         if outcome.exit_code == 1:  # (2: every capture was bad input, each named above)
             print("firmware-bridge: tune: no capture could be tuned on", file=sys.stderr)
